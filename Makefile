@@ -1,0 +1,50 @@
+# `make run` starts the app; `make test` runs every test. Both install what is missing first:
+# Debian packages with apt-get (as root, or with sudo), then a .venv from requirements.txt.
+
+PYTHON ?= python3
+VENV := .venv
+PY := $(VENV)/bin/python
+STAMP := $(VENV)/.requirements-installed
+PORT ?= 8501
+RUN_PACKAGES := libusb-1.0-0
+TEST_PACKAGES := libusb-1.0-0 chromium
+SUDO := $(shell [ "$$(id -u)" = 0 ] || echo sudo)
+
+.PHONY: run test setup-run setup-test bench samples clean
+
+run: setup-run
+	$(VENV)/bin/streamlit run app.py --server.headless true --server.port $(PORT) \
+		--browser.gatherUsageStats false
+
+test: setup-test
+	$(PY) -m pytest -q
+
+bench: setup-run
+	$(PY) benchmarks/bench_part.py
+
+samples: setup-run
+	$(PY) sample_parts/generate.py
+
+setup-run: $(STAMP)
+	@$(MAKE) --no-print-directory system PACKAGES="$(RUN_PACKAGES)"
+
+setup-test: $(STAMP)
+	@$(MAKE) --no-print-directory system PACKAGES="$(TEST_PACKAGES)"
+
+# apt-get only what dpkg says is missing, so a warm machine skips apt entirely
+system:
+	@missing=""; for p in $(PACKAGES); do \
+		dpkg -s $$p >/dev/null 2>&1 || missing="$$missing $$p"; done; \
+	if [ -n "$$missing" ]; then \
+		echo "installing system packages:$$missing"; \
+		$(SUDO) apt-get update -qq && \
+		DEBIAN_FRONTEND=noninteractive $(SUDO) apt-get install -y -qq $$missing; \
+	fi
+
+$(STAMP): requirements.txt
+	@[ -x $(PY) ] || $(PYTHON) -m venv $(VENV)
+	$(PY) -m pip install -q --disable-pip-version-check -r requirements.txt
+	@touch $(STAMP)
+
+clean:
+	rm -rf $(VENV) out

@@ -1,0 +1,208 @@
+"""Settings: one dotted name per setting, declared once with its default, unit and meaning.
+
+A setting is a field of a small frozen dataclass (``TaskConstraints`` for ``tc.*``,
+``PhongMaterial`` for ``material.*``, ...) declared with :func:`setting`. The command line
+(``--set key=value``), config files (TOML), the app and sweeps all read these declarations, so a
+setting's name, default and unit exist in exactly one place.
+
+Examples
+--------
+>>> values = parse_assignments(["tc.standoff_mm=550", "loop.max_iter=4"])
+>>> build("tc", values).standoff_mm
+550.0
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import difflib
+import importlib
+import math
+import tomllib
+import typing
+from pathlib import Path
+
+from core.errors import InputError
+
+# section prefix -> "module:ClassName"; each class is a frozen dataclass of `setting` fields
+SECTIONS = {
+    "tc": "core.constraints:TaskConstraints",
+    "material": "core.reflectance:PhongMaterial",
+    "loop": "core.loop:LoopSettings",
+}
+
+
+def setting(default, unit: str, meaning: str, *, choices: tuple | None = None):
+    """Declare one setting as a dataclass field.
+
+    Parameters
+    ----------
+    default
+        The default value (float, int, str or a pair of numbers).
+    unit : str
+        Unit shown to the user ("mm", "deg", "px", "" for none).
+    meaning : str
+        One line saying what the setting does.
+    choices : tuple, optional
+        Allowed values of a text setting.
+    """
+    return dataclasses.field(
+        default=default, metadata={"unit": unit, "meaning": meaning, "choices": choices}
+    )
+
+
+@dataclasses.dataclass(frozen=True)
+class Declaration:
+    """What the user sees of one setting: ``name`` (dotted), default, unit, meaning, type."""
+
+    name: str
+    default: object
+    unit: str
+    meaning: str
+    kind: object
+    choices: tuple | None
+
+
+def section_class(section: str) -> type:
+    """The dataclass that holds the settings of ``section`` (e.g. ``"tc"``)."""
+    module, cls = SECTIONS[section].split(":")
+    return getattr(importlib.import_module(module), cls)
+
+
+def declarations() -> dict[str, Declaration]:
+    """Every setting, by dotted name, in declaration order."""
+    out = {}
+    for section in SECTIONS:
+        cls = section_class(section)
+        hints = typing.get_type_hints(cls)
+        for f in dataclasses.fields(cls):
+            if "meaning" not in f.metadata:
+                continue
+            name = f"{section}.{f.name}"
+            out[name] = Declaration(
+                name, f.default, f.metadata["unit"], f.metadata["meaning"], hints[f.name],
+                f.metadata["choices"],
+            )
+    return out
+
+
+def format_value(value) -> str:
+    """A setting's value as the user types it (pairs as ``AxB``)."""
+    if isinstance(value, tuple):
+        return "x".join(format_value(v) for v in value)
+    if isinstance(value, float):
+        return f"{value:g}"
+    return str(value)
+
+
+def _parse_number(text, kind, name: str):
+    try:
+        value = kind(text) if not isinstance(text, bool) else None
+    except (TypeError, ValueError):
+        value = None
+    if value is None or (kind is int and isinstance(text, float) and not text.is_integer()):
+        raise InputError(f"{name} must be {'a whole number' if kind is int else 'a number'} "
+                         f"(got {text!r}); e.g. --set {name}=...")
+    if isinstance(value, float) and not math.isfinite(value):
+        raise InputError(f"{name} must be a finite number (got {text!r})")
+    return value
+
+
+def coerce(decl: Declaration, value):
+    """Convert ``value`` (text from the command line, or a TOML value) to the setting's type.
+
+    Raises
+    ------
+    InputError
+        If the value cannot be read as the setting's type.
+    """
+    kind = decl.kind
+    if typing.get_origin(kind) is tuple:
+        item = typing.get_args(kind)[0]
+        parts = value if isinstance(value, (list, tuple)) else str(value).lower().replace(
+            "×", "x").replace(",", "x").split("x")
+        if len(parts) != 2:
+            raise InputError(f"{decl.name} takes two numbers written AxB, e.g. "
+                             f"{decl.name}={format_value(decl.default)} (got {value!r})")
+        return tuple(_parse_number(p, item, decl.name) for p in parts)
+    if kind is str:
+        text = str(value)
+        if decl.choices and text not in decl.choices:
+            raise InputError(f"{decl.name} must be one of {', '.join(decl.choices)} "
+                             f"(got {text!r})")
+        return text
+    return _parse_number(value, kind, decl.name)
+
+
+def _lookup(name: str) -> Declaration:
+    decls = declarations()
+    if name not in decls:
+        near = difflib.get_close_matches(name, decls, n=3)
+        hint = f"; did you mean {' or '.join(near)}?" if near else \
+            "; `python -m core config` lists every setting"
+        raise InputError(f"unknown setting {name!r}{hint}")
+    return decls[name]
+
+
+def parse_assignments(items: typing.Iterable[str]) -> dict[str, object]:
+    """Read ``key=value`` strings (the CLI's ``--set``) into typed values by dotted name."""
+    values = {}
+    for item in items:
+        key, sep, text = item.partition("=")
+        if not sep or not key.strip():
+            raise InputError(f"--set takes key=value, e.g. tc.standoff_mm=600 (got {item!r})")
+        decl = _lookup(key.strip())
+        values[decl.name] = coerce(decl, text.strip())
+    return values
+
+
+def load_config(path: str | Path) -> dict[str, object]:
+    """Read a TOML config file (``[tc]`` tables or dotted keys) into typed values by name."""
+    path = Path(path)
+    try:
+        data = tomllib.loads(path.read_text())
+    except FileNotFoundError:
+        raise InputError(f"config file {path} does not exist") from None
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
+        raise InputError(f"config file {path} is not valid TOML: {exc}") from None
+
+    def flatten(tree, prefix=""):
+        for key, val in tree.items():
+            if isinstance(val, dict):
+                yield from flatten(val, f"{prefix}{key}.")
+            else:
+                yield f"{prefix}{key}", val
+
+    values = {}
+    for name, val in flatten(data):
+        decl = _lookup(name)
+        values[name] = coerce(decl, val)
+    return values
+
+
+def build(section: str, values: dict[str, object] | None = None):
+    """The settings dataclass of ``section`` with ``values`` (dotted names) over the defaults.
+
+    Names of other sections in ``values`` are ignored, so one dict can feed every section.
+    Validation happens in the dataclass and raises :class:`InputError`.
+    """
+    values = values or {}
+    prefix = section + "."
+    kwargs = {k[len(prefix):]: v for k, v in values.items() if k.startswith(prefix)}
+    return section_class(section)(**kwargs)
+
+
+def as_dict(obj) -> dict[str, object]:
+    """The settings of one dataclass instance by dotted name (inverse of :func:`build`)."""
+    section = next(s for s in SECTIONS if isinstance(obj, section_class(s)))
+    return {f"{section}.{f.name}": getattr(obj, f.name) for f in dataclasses.fields(obj)
+            if "meaning" in f.metadata}
+
+
+def config_table() -> str:
+    """Every setting as an aligned text table: name, default, unit, meaning."""
+    rows = [(d.name, format_value(d.default), d.unit, d.meaning) for d in declarations().values()]
+    widths = [max(len(r[i]) for r in rows) for i in range(3)]
+    lines = [f"{'setting':<{widths[0]}}  {'default':<{widths[1]}}  {'unit':<{widths[2]}}  meaning"]
+    lines += [f"{n:<{widths[0]}}  {v:<{widths[1]}}  {u:<{widths[2]}}  {m}" for n, v, u, m in rows]
+    return "\n".join(lines)

@@ -1,0 +1,62 @@
+"""The app through streamlit.testing.v1.AppTest: the part page shows M, its repairs and TC."""
+
+import base64
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+from streamlit.testing.v1 import AppTest
+
+APP = str(Path(__file__).resolve().parent.parent / "app.py")
+
+
+def plotly_figures(at):
+    """The plotly figures on the page, as dicts (numpy arrays arrive base64-encoded)."""
+    return [json.loads(el.proto.spec) for el in at.get("plotly_chart")]
+
+
+def decoded(value):
+    if isinstance(value, dict) and "bdata" in value:
+        return np.frombuffer(base64.b64decode(value["bdata"]), dtype=value["dtype"])
+    return np.asarray(value)
+
+
+@pytest.fixture
+def app():
+    at = AppTest.from_file(APP, default_timeout=120)
+    at.run()
+    assert not at.exception, [e.message for e in at.exception]
+    return at
+
+
+def test_part_page_opens_on_the_pillar_in_3d(app):
+    assert not app.error
+    metrics = {m.label: m.value for m in app.metric}
+    assert metrics["Triangles"] == "2,768"
+    (figure,) = plotly_figures(app)
+    (trace,) = figure["data"]
+    assert trace["type"] == "mesh3d" and len(decoded(trace["i"])) == 2768
+    assert any("6808 duplicate vertices merged" in m.value for m in app.markdown)
+
+
+def test_choosing_another_sample_shows_it(app):
+    app.selectbox(key="sample").select("step_block").run()
+    assert {m.label: m.value for m in app.metric}["Triangles"] == "54"
+    assert {m.label: m.value for m in app.metric}["Size (mm)"] == "240×160×110"
+
+
+def test_bad_constraint_shows_a_clear_error_and_keeps_the_part(app):
+    app.number_input[3].set_value(95.0).run()  # θ2 camera
+    assert not app.exception
+    assert any("tc.theta2_deg must lie strictly between 0 and 90" in e.value for e in app.error)
+    assert {m.label: m.value for m in app.metric}["Triangles"] == "2,768"
+    assert len(plotly_figures(app)) == 1
+
+
+def test_focus_limits_follow_the_f_number(app):
+    app.number_input[1].set_value(16.0).run()
+    text = " ".join(m.value for m in app.markdown)
+    # A = 12.5/16 = 0.78125 mm: D1 = 5859.375/(9.765625 + 3.11375) = 454.9,
+    # D2 = 5859.375/(9.765625 - 3.11375) = 880.9
+    assert "D1 = **455 mm**" in text and "D2 = **881 mm**" in text

@@ -1,0 +1,30 @@
+"""Screenshot smoke tests: the real server in headless Chromium, the 3D canvas not blank."""
+
+import pytest
+
+from tests.browser import SHOTS, app_server, browser_page, image_spread, wait_until_idle
+
+
+@pytest.fixture(scope="module")
+def page():
+    with app_server() as url, browser_page() as page:
+        page.goto(url)
+        wait_until_idle(page)
+        yield page
+
+
+def test_part_page_draws_the_part_in_3d(page):
+    SHOTS.mkdir(parents=True, exist_ok=True)
+    page.screenshot(path=str(SHOTS / "part.png"), full_page=True)
+    assert page.get_by_text("Part M and task constraints TC").is_visible()
+    assert page.locator("[data-testid='stException']").count() == 0
+    canvas = page.locator(".js-plotly-plot .gl-container canvas").first
+    canvas.wait_for(timeout=30_000)
+    shot = canvas.screenshot(path=str(SHOTS / "part_3d.png"))
+    # a drawn, shaded mesh has many grey levels; a blank WebGL canvas has one
+    assert image_spread(shot) > 5.0
+
+
+def test_part_page_lists_the_repairs(page):
+    assert page.get_by_text("duplicate vertices merged").first.is_visible()
+    assert page.get_by_text("Focus limits f_d").is_visible()

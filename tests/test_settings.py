@@ -1,0 +1,66 @@
+"""Settings: one declaration per dotted name, read by --set, config files and the CLI."""
+
+import pytest
+
+from core import settings
+from core.constraints import TaskConstraints
+from core.errors import InputError
+
+
+def test_the_settings_design_md_promises_exist():
+    names = settings.declarations()
+    for name in ("tc.standoff_mm", "tc.fov_mm", "tc.theta1_deg", "tc.theta2_deg",
+                 "loop.q_tol", "loop.w", "loop.max_iter"):
+        assert name in names
+        assert names[name].meaning
+
+
+def test_assignments_are_typed_by_their_declaration():
+    values = settings.parse_assignments(["tc.standoff_mm=550", "tc.fov_mm=300x240",
+                                         "tc.resolution_px=640,512", "loop.max_iter=4"])
+    assert values == {"tc.standoff_mm": 550.0, "tc.fov_mm": (300.0, 240.0),
+                      "tc.resolution_px": (640, 512), "loop.max_iter": 4}
+    tc = settings.build("tc", values)
+    assert isinstance(tc, TaskConstraints) and tc.resolution_px == (640, 512)
+    assert settings.build("loop", values).max_iter == 4
+
+
+@pytest.mark.parametrize("item, message", [
+    ("tc.standof_mm=500", "did you mean tc.standoff_mm"),
+    ("tc.standoff_mm=far", "must be a number"),
+    ("loop.max_iter=2.5", "whole number"),
+    ("tc.fov_mm=300", "two numbers"),
+    ("tc.standoff_mm", "key=value"),
+    ("tc.standoff_mm=inf", "finite"),
+])
+def test_bad_assignments_say_what_to_type(item, message):
+    with pytest.raises(InputError, match=message):
+        settings.parse_assignments([item])
+
+
+def test_config_file_uses_the_same_names(tmp_path):
+    path = tmp_path / "cell.toml"
+    path.write_text('[tc]\nstandoff_mm = 520\nfov_mm = [280, 224]\n\n[loop]\nq_tol = 0.05\n')
+    values = settings.load_config(path)
+    assert values == {"tc.standoff_mm": 520.0, "tc.fov_mm": (280.0, 224.0), "loop.q_tol": 0.05}
+    path.write_text("[tc]\nstandoff = 520\n")
+    with pytest.raises(InputError, match="unknown setting 'tc.standoff'"):
+        settings.load_config(path)
+    path.write_text("[tc\n")
+    with pytest.raises(InputError, match="not valid TOML"):
+        settings.load_config(path)
+
+
+def test_defaults_round_trip_through_as_dict():
+    for section in settings.SECTIONS:
+        obj = settings.build(section)
+        values = settings.as_dict(obj)
+        assert settings.build(section, values) == obj
+        assert all(settings.declarations()[k].default == v for k, v in values.items())
+
+
+def test_config_table_lists_every_setting_with_unit():
+    table = settings.config_table()
+    for decl in settings.declarations().values():
+        assert decl.name in table
+    assert "320x256" in table and "deg" in table
