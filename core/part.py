@@ -464,3 +464,32 @@ def orient_outward(mesh: trimesh.Trimesh) -> tuple[trimesh.Trimesh, int]:
         faces[flip] = faces[flip][:, ::-1]
         mesh = trimesh.Trimesh(mesh.vertices, faces, process=False)
     return mesh, bodies
+
+
+def corner_normals(mesh: trimesh.Trimesh, crease_deg: float = 30.0) -> np.ndarray:
+    """(n_faces, 3, 3) float: a shading normal at each triangle corner, creases kept sharp.
+
+    Each corner averages (by area) the normals of the triangles around its vertex that lie
+    within ``crease_deg`` of its own triangle, so a curved panel shades smoothly while a box's
+    edges stay sharp. Interpolated over a triangle with barycentric weights, this is the
+    normal that Phong shading uses.
+    """
+    faces, normals = mesh.faces, mesh.face_normals
+    weighted = normals * mesh.area_faces[:, None]
+    corner_vertex = faces.ravel()
+    corner_face = np.repeat(np.arange(len(faces)), 3)
+    order = np.argsort(corner_vertex, kind="stable")
+    counts = np.bincount(corner_vertex, minlength=len(mesh.vertices))
+    starts = np.concatenate([[0], np.cumsum(counts)[:-1]])
+    # every pair (corner, other corner at the same vertex), built without a loop
+    size = counts[corner_vertex[order]]
+    first = np.repeat(order, size)
+    offset = np.arange(size.sum()) - np.repeat(np.cumsum(size) - size, size)
+    second = order[np.repeat(starts[corner_vertex[order]], size) + offset]
+    f1, f2 = corner_face[first], corner_face[second]
+    keep = np.einsum("ij,ij->i", normals[f1], normals[f2]) >= np.cos(np.radians(crease_deg))
+    total = np.zeros((len(corner_vertex), 3))
+    np.add.at(total, first[keep], weighted[f2[keep]])
+    length = np.linalg.norm(total, axis=1, keepdims=True)
+    total = np.where(length > 0, total / np.where(length > 0, length, 1), normals[corner_face])
+    return total.reshape(-1, 3, 3)

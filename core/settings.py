@@ -27,7 +27,9 @@ from core.errors import InputError
 # section prefix -> "module:ClassName"; each class is a frozen dataclass of `setting` fields
 SECTIONS = {
     "tc": "core.constraints:TaskConstraints",
+    "sensor": "core.sensor:SensorConfig",
     "material": "core.reflectance:PhongMaterial",
+    "world": "core.world:WorldSettings",
     "loop": "core.loop:LoopSettings",
 }
 

@@ -17,6 +17,28 @@ import trimesh
 
 from core.errors import InputError
 from core.reflectance import PhongMaterial
+from core.settings import setting
+
+
+@dataclasses.dataclass(frozen=True)
+class WorldSettings:
+    """The shop floor's settings ``world.*``: what the measurement meets beyond the part."""
+
+    ambient_dn: float = setting(
+        40.0, "DN", "room light: level on an ideal white matte surface at exposure 1")
+    pose_error_mm: float = setting(
+        0.1, "mm", "robot pose error: standard deviation of the sensor's position per axis")
+    pose_error_deg: float = setting(
+        0.01, "deg", "robot pose error: standard deviation of the sensor's rotation")
+    crease_deg: float = setting(
+        30.0, "deg", "shading: edges sharper than this are not smoothed across")
+
+    def __post_init__(self):
+        for f in dataclasses.fields(self):
+            value = getattr(self, f.name)
+            if not (isinstance(value, (int, float)) and np.isfinite(value) and value >= 0):
+                raise InputError(f"world.{f.name} must be zero or a positive number "
+                                 f"(got {value!r})")
 
 
 def _vector(spec: dict, key: str, label: str) -> np.ndarray:
@@ -159,6 +181,12 @@ class World:
         """The as-built surface: each CAD vertex moved along its normal by the deviation."""
         shift = self.deviation_at(mesh.vertices)[:, None] * mesh.vertex_normals
         return trimesh.Trimesh(mesh.vertices + shift, mesh.faces, process=False)
+
+
+def plain_world(material: PhongMaterial, name: str = "as designed") -> World:
+    """The world of a part with no description: the CAD surface itself, one material."""
+    return World(name, "the CAD surface with the nominal material", "", (("nominal", Region(
+        "all", {}), material),), (), np.eye(4))
 
 
 def world_from_spec(spec: dict, label: str = "world") -> World:

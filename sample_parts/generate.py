@@ -19,11 +19,12 @@ import trimesh
 
 HERE = Path(__file__).resolve().parent
 
-# Materials (Phong, Eqn 2.11). Bare sheet steel is bright and glossy; a polished dome more so;
-# matte paints differ by albedo only.
-STEEL = {"ka": 0.05, "kd": 0.35, "ks": 0.55, "n": 40.0, "albedo": 0.75}
-POLISHED = {"ka": 0.05, "kd": 0.15, "ks": 0.8, "n": 300.0, "albedo": 0.9}
-MACHINED = {"ka": 0.08, "kd": 0.6, "ks": 0.15, "n": 20.0, "albedo": 0.7}
+# Materials (Phong, Eqn 2.11, with the specular lobe energy-normalised by (n + 2)/2 in Γ).
+# Bare sheet steel is bright with a sharp lobe that saturates in spots; a polished dome has
+# little diffuse light and a strong lobe; machined aluminium is satin; paints are matte.
+STEEL = {"ka": 0.1, "kd": 0.45, "ks": 0.25, "n": 300.0, "albedo": 0.75}
+POLISHED = {"ka": 0.1, "kd": 0.15, "ks": 0.8, "n": 300.0, "albedo": 0.9}
+MACHINED = {"ka": 0.1, "kd": 0.6, "ks": 0.15, "n": 20.0, "albedo": 0.7}
 LIGHT_PAINT = {"ka": 0.1, "kd": 0.8, "ks": 0.02, "n": 5.0, "albedo": 0.85}
 DARK_PAINT = {"ka": 0.1, "kd": 0.8, "ks": 0.02, "n": 5.0, "albedo": 0.06}
 # On a table in front of the robot, 500 mm below the shoulder (PUMA 560 without pedestal).

@@ -64,7 +64,7 @@ def test_pillar_left_side_is_proud_by_a_few_tenths():
     shift = np.einsum("ij,ij->i", built.vertices - v, part.mesh.vertex_normals)
     np.testing.assert_allclose(shift, world.deviation_at(v), atol=1e-9)
     materials = world.materials_at(v)
-    assert materials["ks"].min() >= 0.5  # bright, glossy bare steel
+    assert materials["ks"].min() >= 0.2 and materials["n"].min() >= 100  # glossy bare steel
 
 
 def _first_hit_z(mesh, xy):

@@ -1,0 +1,225 @@
+"""The area sensor: camera and projector pinholes on a baseline, and triangulation (Eqn 2.5).
+
+Sensor frame (see :func:`core.viewpoint.sensor_frame`): origin at the camera's optical centre,
++z along the viewing vector, +x toward the projector. The projector sits at (b, 0, 0) and its
+axis crosses the camera's at the standoff S. Its fringes run along its columns, so a decoded
+phase names a projector column x_p, and a camera ray meets the plane of that column in one
+point. That is the triangulation the paper's Eqn 2.5 expresses on a reference plane, in its
+general form.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+import scipy.special
+
+from core.constraints import TaskConstraints
+from core.errors import InputError
+from core.settings import setting
+
+
+@dataclasses.dataclass(frozen=True)
+class SensorConfig:
+    """The instrument's settings ``sensor.*``: projector, fringe code, camera electronics."""
+
+    baseline_mm: float = setting(250.0, "mm", "camera-projector baseline b")
+    projector_px: tuple[int, int] = setting((1280, 800), "px", "projector resolution W x H")
+    projector_margin: float = setting(
+        1.2, "", "how much wider than the camera field the projected field is at S")
+    fringe_count: int = setting(
+        64, "", "fringes across the projector width at the finest level (period = W/count)")
+    unwrap_ratio: int = setting(
+        4, "", "fringe-count ratio between levels of the multi-frequency phase unwrapping")
+    phase_steps: int = setting(4, "", "N: phase-shifted images per fringe level")
+    bit_depth: int = setting(8, "bit", "camera bit depth; full scale is 2^bits - 1 DN")
+    full_well_e: float = setting(10000.0, "e-", "electrons at full scale (sets shot noise)")
+    read_noise_dn: float = setting(1.0, "DN", "camera read noise, standard deviation")
+    projector_dn: float = setting(
+        180.0, "DN", "full white on an ideal white matte surface, face on at S, exposure 1")
+    exposure: float = setting(1.0, "", "exposure relative to the nominal one")
+    min_modulation_dn: float = setting(
+        2.0, "DN", "image processor: below this fringe modulation a pixel is rejected")
+    shadow_dn: float = setting(
+        5.0, "DN", "image processor: white minus black below this means no projector light")
+    background_dn: float = setting(
+        1.0, "DN", "image processor: mean level below this means nothing is there")
+    max_unwrap_residual: float = setting(
+        0.5, "π rad", "image processor: a larger phase disagreement between levels rejects")
+
+    def __post_init__(self):
+        def need(ok, message):
+            if not ok:
+                raise InputError(message)
+
+        for f in dataclasses.fields(self):
+            value = getattr(self, f.name)
+            for v in value if isinstance(value, tuple) else (value,):
+                need(isinstance(v, (int, float)) and math.isfinite(v),
+                     f"sensor.{f.name} must be a finite number (got {value!r})")
+        need(self.baseline_mm > 0, f"sensor.baseline_mm must be positive (got "
+             f"{self.baseline_mm:g}); 200-400 mm is typical")
+        need(min(self.projector_px) >= 64, "sensor.projector_px must be at least 64 x 64")
+        need(self.projector_margin >= 1.0, "sensor.projector_margin must be at least 1")
+        need(isinstance(self.fringe_count, int) and 1 <= self.fringe_count <= self.projector_px[0] / 4,
+             f"sensor.fringe_count must be a whole number from 1 to {self.projector_px[0] // 4} "
+             "(at least 4 projector pixels per fringe)")
+        need(isinstance(self.unwrap_ratio, int) and self.unwrap_ratio >= 2,
+             "sensor.unwrap_ratio must be a whole number of at least 2")
+        need(isinstance(self.phase_steps, int) and 3 <= self.phase_steps <= 16,
+             f"sensor.phase_steps must be 3-16 (got {self.phase_steps!r})")
+        need(self.bit_depth in (8, 10, 12, 16), "sensor.bit_depth must be 8, 10, 12 or 16")
+        for name in ("full_well_e", "projector_dn", "exposure", "max_unwrap_residual"):
+            need(getattr(self, name) > 0, f"sensor.{name} must be positive")
+        for name in ("read_noise_dn", "min_modulation_dn", "shadow_dn", "background_dn"):
+            need(getattr(self, name) >= 0, f"sensor.{name} must not be negative")
+
+    @property
+    def full_scale_dn(self) -> float:
+        return float(2 ** self.bit_depth - 1)
+
+    @property
+    def fringe_counts(self) -> tuple[int, ...]:
+        """Fringes across the projector per level, coarse to fine; the coarsest has one."""
+        counts = [self.fringe_count]
+        while counts[-1] > 1:
+            counts.append(max(1, counts[-1] // self.unwrap_ratio))
+        return tuple(reversed(counts))
+
+    @property
+    def fringe_period_px(self) -> float:
+        """The finest fringe period in projector pixels."""
+        return self.projector_px[0] / self.fringe_count
+
+
+@dataclasses.dataclass(frozen=True)
+class Pinhole:
+    """A pinhole in the sensor frame: intrinsics (px) and its pose (sensor-from-device)."""
+
+    fx: float
+    fy: float
+    cx: float
+    cy: float
+    width: int
+    height: int
+    rotation: np.ndarray  # (3, 3): device axes as columns, in the sensor frame
+    centre: np.ndarray  # (3,) mm, in the sensor frame
+
+
+def camera(tc: TaskConstraints) -> Pinhole:
+    """The camera: resolution ρ, intrinsics set so that the field at S is L x W."""
+    w, h = tc.resolution_px
+    s = tc.standoff_mm
+    return Pinhole(w * s / tc.fov_mm[0], h * s / tc.fov_mm[1], w / 2, h / 2, w, h,
+                   np.eye(3), np.zeros(3))
+
+
+def projector(tc: TaskConstraints, sensor: SensorConfig) -> Pinhole:
+    """The projector at (b, 0, 0), looking at (0, 0, S), its field ``margin`` x the camera's."""
+    b, s = sensor.baseline_mm, tc.standoff_mm
+    centre = np.array([b, 0.0, 0.0])
+    z = np.array([-b, 0.0, s]) / math.hypot(b, s)
+    y = np.array([0.0, 1.0, 0.0])  # image down, as the camera's
+    x = np.cross(y, z)
+    distance = math.hypot(b, s)
+    w, h = sensor.projector_px
+    f = min(w / (sensor.projector_margin * tc.fov_mm[0]),
+            h / (sensor.projector_margin * tc.fov_mm[1])) * distance
+    return Pinhole(f, f, w / 2, h / 2, w, h, np.column_stack([x, y, z]), centre)
+
+
+def pixel_rays(cam: Pinhole) -> np.ndarray:
+    """(height * width, 3) float: unit ray directions through pixel centres, sensor frame.
+
+    Row-major: pixel (row v, column u) is entry v * width + u.
+    """
+    u = (np.arange(cam.width) + 0.5 - cam.cx) / cam.fx
+    v = (np.arange(cam.height) + 0.5 - cam.cy) / cam.fy
+    uu, vv = np.meshgrid(u, v)
+    rays = np.stack([uu, vv, np.ones_like(uu)], axis=-1).reshape(-1, 3)
+    return rays / np.linalg.norm(rays, axis=1, keepdims=True)
+
+
+def project(points, pose: np.ndarray, device: Pinhole):
+    """Pixel coordinates of base-frame ``points`` (n, 3) in a device of the sensor at ``pose``.
+
+    Returns
+    -------
+    x, y : (n,) float
+        Continuous pixel coordinates (pixel j spans [j, j + 1)).
+    depth : (n,) float
+        Distance along the device's axis (mm); not positive means behind it.
+    """
+    local = (np.asarray(points) - pose[:3, 3]) @ pose[:3, :3]  # into the sensor frame
+    p = (local - device.centre) @ device.rotation
+    depth = p[:, 2]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return (device.cx + device.fx * p[:, 0] / depth, device.cy + device.fy * p[:, 1] / depth,
+                depth)
+
+
+def triangulate(origin, directions, column, pose: np.ndarray, proj: Pinhole):
+    """Intersect camera rays with the projector planes of decoded columns x_p (Eqn 2.5).
+
+    Parameters
+    ----------
+    origin : (3,) float
+        Camera centre in the base frame (mm).
+    directions : (n, 3) float
+        Unit camera rays in the base frame.
+    column : (n,) float
+        Decoded projector column x_p (px).
+    pose : (4, 4) float
+        Base-from-sensor transform the reconstruction believes (nominal).
+    proj : Pinhole
+
+    Returns
+    -------
+    (n,) float
+        Distance along each ray to the point (mm); the point is ``origin + s * direction``.
+    """
+    t = (np.asarray(column) - proj.cx) / proj.fx
+    # the plane x - t z = 0 in projector coordinates; its normal in the base frame
+    rotation = pose[:3, :3] @ proj.rotation
+    normal = rotation[:, 0][None, :] - t[:, None] * rotation[:, 2][None, :]
+    centre = pose[:3, :3] @ proj.centre + pose[:3, 3]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return (normal @ centre - normal @ origin) / np.einsum("ij,ij->i", normal, directions)
+
+
+def defocus_blur_px(depth_mm, tc: TaskConstraints) -> np.ndarray:
+    """Diameter of the camera's blur circle (px) for objects at ``depth_mm`` (thin lens).
+
+    c(z) = A·f·|z − s| / (z·(s − f)), A = f/N, divided by the pixel pitch; it equals the
+    circle of confusion exactly at the focus limits D1 and D2 (Eqn 2.4).
+    """
+    f, s = tc.focal_length_mm, tc.focus_distance_mm
+    a = f / tc.f_number
+    z = np.asarray(depth_mm, float)
+    return a * f * np.abs(z - s) / (z * (s - f)) / tc.pixel_pitch_mm
+
+
+def modulation_transfer(frequency, blur_px) -> np.ndarray:
+    """Fraction of fringe amplitude a camera pixel keeps at ``frequency`` (cycles/px).
+
+    The product of the pixel's box aperture (sinc) and a uniform defocus disc of diameter
+    ``blur_px`` (2·J1(πbν)/(πbν)); aliasing and blur both lower modulation.
+    """
+    nu = np.abs(np.asarray(frequency, float))
+    x = np.pi * np.asarray(blur_px, float) * nu
+    disc = np.where(x > 1e-6, 2 * scipy.special.j1(x) / np.where(x > 1e-6, x, 1.0), 1.0)
+    return np.abs(np.sinc(nu) * disc)
+
+
+def intensity_sigma_dn(level_dn, sensor: SensorConfig) -> np.ndarray:
+    """σ_I (DN) of one frame at mean ``level_dn``: read noise, shot noise and quantisation."""
+    gain = sensor.full_scale_dn / sensor.full_well_e  # DN per electron
+    return np.sqrt(sensor.read_noise_dn ** 2 + np.maximum(level_dn, 0) * gain + 1 / 12)
+
+
+def phase_sigma(modulation_dn, sigma_dn, steps: int, shots: int) -> np.ndarray:
+    """σ_φ = √2·σ_I / (√(M·N)·B): phase noise of N-step phase shifting, M shots (Surrel 1997)."""
+    return np.sqrt(2.0) * np.asarray(sigma_dn) / (np.sqrt(shots * steps) *
+                                                   np.asarray(modulation_dn))

@@ -1,0 +1,105 @@
+"""Ψ = (p, v): a viewpoint (Eqn 2.8), with the sensor's up vector and its shot count."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+
+from core.errors import InputError
+
+CAUSES = ("initial", "shadow", "reflection", "inaccuracy", "uncovered", "manual")
+
+
+@dataclasses.dataclass(frozen=True)
+class Viewpoint:
+    """One sensor pose in the robot base frame.
+
+    Attributes
+    ----------
+    position : (3,) float
+        p: the camera's optical centre (mm).
+    direction : (3,) float
+        v: the unit viewing vector, the camera's optical axis (+z of the sensor frame).
+    up : (3,) float
+        Unit vector, perpendicular to v, that the image's top edge points along. The
+        projector sits beside the camera along the sensor frame's +x (:func:`sensor_frame`).
+    standoff_mm : float
+        The distance along v at which the sensor expects the surface.
+    shots : int
+        M: measurements averaged at this pose.
+    id, k : int
+        Index in V, and the iteration that made it (0 for V0).
+    cause : str
+        Why the planner made it (one of ``CAUSES``).
+    """
+
+    position: np.ndarray
+    direction: np.ndarray
+    up: np.ndarray
+    standoff_mm: float = 600.0
+    shots: int = 1
+    id: int = 0
+    k: int = 0
+    cause: str = "initial"
+
+    def __post_init__(self):
+        position = np.asarray(self.position, float)
+        direction = np.asarray(self.direction, float)
+        up = np.asarray(self.up, float)
+        for name, v in (("position", position), ("direction", direction), ("up", up)):
+            if v.shape != (3,) or not np.isfinite(v).all():
+                raise InputError(f"viewpoint {name} must be three finite numbers (got {v!r})")
+        norm = np.linalg.norm(direction)
+        if norm < 1e-9:
+            raise InputError("viewpoint direction must not be the zero vector")
+        direction = direction / norm
+        up = up - (up @ direction) * direction  # keep only the part perpendicular to v
+        if np.linalg.norm(up) < 1e-6:
+            raise InputError("viewpoint up vector must not be parallel to its direction")
+        up = up / np.linalg.norm(up)
+        if not (np.isfinite(self.standoff_mm) and self.standoff_mm > 0):
+            raise InputError(f"viewpoint standoff must be positive (got {self.standoff_mm!r} mm)")
+        if not (isinstance(self.shots, (int, np.integer)) and 1 <= self.shots <= 256):
+            raise InputError(f"shots per viewpoint must be a whole number from 1 to 256 "
+                             f"(got {self.shots!r})")
+        if self.cause not in CAUSES:
+            raise InputError(f"viewpoint cause must be one of {', '.join(CAUSES)}")
+        object.__setattr__(self, "position", position)
+        object.__setattr__(self, "direction", direction)
+        object.__setattr__(self, "up", up)
+        object.__setattr__(self, "shots", int(self.shots))
+
+    @property
+    def target(self) -> np.ndarray:
+        """(3,) float: the point on the optical axis at the standoff (mm)."""
+        return self.position + self.standoff_mm * self.direction
+
+
+def sensor_frame(viewpoint: Viewpoint) -> np.ndarray:
+    """(4, 4) float: base-from-sensor transform of a viewpoint.
+
+    Sensor frame (OpenCV camera convention): origin at the camera's optical centre, +z along
+    the viewing vector v, +y down the image (−up), +x = y × z to the image's right.
+    """
+    z = viewpoint.direction
+    y = -viewpoint.up
+    x = np.cross(y, z)
+    matrix = np.eye(4)
+    matrix[:3, :3] = np.column_stack([x, y, z])
+    matrix[:3, 3] = viewpoint.position
+    return matrix
+
+
+def looking_at(target, direction, standoff_mm: float, up=(1.0, 0.0, 0.0), **kwargs) -> Viewpoint:
+    """A viewpoint whose optical axis hits ``target`` (3,) mm at ``standoff_mm``.
+
+    ``up`` falls back to another axis when it is parallel to ``direction``.
+    """
+    direction = np.asarray(direction, float)
+    direction = direction / np.linalg.norm(direction)
+    up = np.asarray(up, float)
+    if np.linalg.norm(np.cross(up, direction)) < 1e-6:
+        up = np.array([0.0, 1.0, 0.0]) if abs(direction[1]) < 0.9 else np.array([1.0, 0, 0])
+    return Viewpoint(np.asarray(target, float) - standoff_mm * direction, direction, up,
+                     standoff_mm=standoff_mm, **kwargs)
