@@ -1,4 +1,4 @@
-"""Command line: ``python -m core parts | config | part PART``.
+"""Command line: ``python -m core parts | config | part PART | scan PART``.
 
 Exit 0 on success; exit 2 on bad input with one line on stderr starting ``error:``.
 """
@@ -8,6 +8,7 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+from pathlib import Path
 
 import numpy as np
 
@@ -30,7 +31,80 @@ def _parser() -> argparse.ArgumentParser:
     part.add_argument("part", help="a sample part's name or a mesh file path")
     part.add_argument("--units", choices=["mm", "m", "in"], help="the file's unit")
     part.add_argument("--json", action="store_true", help="print the summary as JSON")
+
+    scan = commands.add_parser("scan", help="measure the part from one viewpoint (Γ)")
+    scan.add_argument("part", help="a sample part's name or a mesh file path")
+    scan.add_argument("--view", metavar="px,py,pz,vx,vy,vz",
+                      help="camera position (mm, base frame) and viewing direction; default: "
+                           "above the part's bounding-box centre at the standoff, looking down")
+    scan.add_argument("--shots", type=int, default=1, help="measurements averaged (M)")
+    _common_options(scan)
     return parser
+
+
+def _common_options(parser) -> None:
+    parser.add_argument("--units", choices=["mm", "m", "in"], help="the mesh file's unit")
+    parser.add_argument("--resolution", metavar="WxH", help="camera resolution (tc.resolution_px)")
+    parser.add_argument("--set", action="append", default=[], metavar="key=value",
+                        help="any setting by its dotted name (`python -m core config`)")
+    parser.add_argument("--config", metavar="FILE", help="a TOML file of settings")
+    parser.add_argument("--seed", type=int, default=0, help="seed of the simulated noise")
+    parser.add_argument("--out", metavar="DIR", help="output folder (default out/<part>)")
+    parser.add_argument("--quiet", action="store_true", help="no progress lines")
+
+
+def _settings(args) -> dict:
+    """Every setting's value: defaults, then the config file, then --resolution, then --set."""
+    from core import settings
+    values = settings.load_config(args.config) if args.config else {}
+    if args.resolution:
+        values.update(settings.parse_assignments([f"tc.resolution_px={args.resolution}"]))
+    values.update(settings.parse_assignments(args.set))
+    return values
+
+
+def _parse_view(text: str) -> tuple[np.ndarray, np.ndarray]:
+    try:
+        numbers = np.array([float(v) for v in text.split(",")])
+    except ValueError:
+        numbers = np.array([])
+    if numbers.shape != (6,) or not np.isfinite(numbers).all():
+        raise InputError(f"--view takes six numbers px,py,pz,vx,vy,vz (got {text!r})")
+    return numbers[:3], numbers[3:]
+
+
+def _scan(args) -> None:
+    from core import settings
+    from core.export import write_scan
+    from core.samples import resolve_part
+    from core.scanner import build_world_scene, measure
+    from core.viewpoint import Viewpoint, looking_at
+
+    values = _settings(args)
+    tc, sensor = settings.build("tc", values), settings.build("sensor", values)
+    world_settings = settings.build("world", values)
+    part, world = resolve_part(args.part, args.units)
+    if args.view:
+        position, direction = _parse_view(args.view)
+        view = Viewpoint(position, direction, (1.0, 0.0, 0.0) if abs(direction[0]) < 0.9 * (
+            np.linalg.norm(direction) or 1) else (0.0, 1.0, 0.0), tc.standoff_mm, args.shots)
+    else:
+        bounds = part.placed().bounds
+        target = [bounds[:, 0].mean(), bounds[:, 1].mean(), bounds[1, 2]]
+        view = looking_at(target, [0, 0, -1], tc.standoff_mm, shots=args.shots)
+    out = Path(args.out or Path("out") / part.name)
+    if not args.quiet:
+        w, h = tc.resolution_px
+        print(f"scan {part.name}: {w}x{h} px, {args.shots} shot(s), "
+              f"view from {np.round(view.position, 1).tolist()} mm ...", file=sys.stderr)
+    ws = build_world_scene(part, world, world_settings, settings.build("material", values))
+    scan = measure(ws, view, tc, sensor, rng=args.seed, keep_images=True)
+    summary = write_scan(out, scan, {"part": part_summary(part), "seed": args.seed,
+                                     "settings": {k: settings.format_value(v) for k, v in
+                                                  values.items()}})
+    if not args.quiet:
+        print(f"  {summary['points']:,} points, median σ {summary['sigma_mm']} mm, "
+              f"{scan.time_s:.2f} s -> {out}", file=sys.stderr)
 
 
 def part_summary(part) -> dict:
@@ -56,6 +130,8 @@ def _run(args) -> None:
     elif args.command == "config":
         from core.settings import config_table
         print(config_table())
+    elif args.command == "scan":
+        _scan(args)
     elif args.command == "part":
         from core.samples import resolve_part
         part, _ = resolve_part(args.part, args.units)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 from pathlib import Path
 
@@ -26,7 +27,7 @@ def load_sample(name: str) -> tuple[Part, World]:
     world = load_world(SAMPLE_DIR / f"{name}.json")
     mesh_file = json.loads((SAMPLE_DIR / f"{name}.json").read_text())["mesh"]
     part = load_part(SAMPLE_DIR / mesh_file, units="mm", name=name, placement=world.placement)
-    return part, world
+    return dataclasses.replace(part, source=f"sample_parts/{mesh_file}"), world
 
 
 def resolve_part(spec: str, units: str | None = None) -> tuple[Part, World | None]:

@@ -45,7 +45,7 @@ class SensorConfig:
     shadow_dn: float = setting(
         5.0, "DN", "image processor: white minus black below this means no projector light")
     background_dn: float = setting(
-        1.0, "DN", "image processor: mean level below this means nothing is there")
+        1.5, "DN", "image processor: mean level below this means nothing is there")
     max_unwrap_residual: float = setting(
         0.5, "π rad", "image processor: a larger phase disagreement between levels rejects")
 

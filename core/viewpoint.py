@@ -52,11 +52,13 @@ class Viewpoint:
                 raise InputError(f"viewpoint {name} must be three finite numbers (got {v!r})")
         norm = np.linalg.norm(direction)
         if norm < 1e-9:
-            raise InputError("viewpoint direction must not be the zero vector")
+            raise InputError("viewpoint direction must not be the zero vector; give the way the "
+                             "camera looks, e.g. 0,0,-1 to look straight down")
         direction = direction / norm
         up = up - (up @ direction) * direction  # keep only the part perpendicular to v
         if np.linalg.norm(up) < 1e-6:
-            raise InputError("viewpoint up vector must not be parallel to its direction")
+            raise InputError("viewpoint up vector must not be parallel to its direction; pick an "
+                             "up vector across the view")
         up = up / np.linalg.norm(up)
         if not (np.isfinite(self.standoff_mm) and self.standoff_mm > 0):
             raise InputError(f"viewpoint standoff must be positive (got {self.standoff_mm!r} mm)")

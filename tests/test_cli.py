@@ -61,3 +61,54 @@ def test_wrong_unit_file_suggests_the_right_one(tmp_path):
     result = run("part", str(path))
     assert result.returncode == 2 and "pass --units m" in result.stderr
     assert run("part", str(path), "--units", "m").returncode == 0
+
+
+def test_scan_writes_its_report_cloud_and_images(tmp_path):
+    import cv2
+    import open3d as o3d
+
+    out = tmp_path / "scan"
+    result = run("scan", "step_block", "--resolution", "320x256", "--shots", "2", "--seed", "3",
+                 "--out", str(out))
+    assert result.returncode == 0, result.stderr
+    assert "points" in result.stderr  # the progress line
+    report = json.loads((out / "scan.json").read_text())
+    pixels = report["pixels"]
+    assert set(pixels) == {"valid", "background", "shadow", "glare", "low_contrast",
+                           "out_of_focus", "grazing"}
+    assert sum(pixels.values()) == 320 * 256
+    assert pixels["shadow"] > 0 and report["points"] == pixels["valid"]
+    assert 0 < report["sigma_mm"] < 0.5 and report["time_s"] > 0
+    assert report["view"]["shots"] == 2 and report["part"]["source"] == "sample_parts/step_block.stl"
+    cloud = o3d.t.io.read_point_cloud(str(out / "points.ply"))
+    assert len(cloud.point.positions) == report["points"]
+    assert "sigma_mm" in cloud.point
+    causes = cv2.imread(str(out / "causes.png"))
+    assert causes.shape[0] == 256 and causes.shape[1] > 320
+    assert cv2.imread(str(out / "fringe.png"), 0).shape == (256, 320)
+
+
+def test_scan_is_repeatable_with_a_seed(tmp_path):
+    reports = []
+    for k in range(2):
+        assert run("scan", "two_tone_plate", "--resolution", "160x128", "--quiet", "--seed", "5",
+                   "--out", str(tmp_path / str(k))).returncode == 0
+        report = json.loads((tmp_path / str(k) / "scan.json").read_text())
+        reports.append((report["pixels"], report["sigma_mm"]))
+    assert reports[0] == reports[1]
+
+
+@pytest.mark.parametrize("args, message", [
+    (("--view", "550,0,2000,0,0,1"), "sees nothing of the part"),
+    (("--view", "550,0,-470,0,0,-1"), "inside the part"),
+    (("--view", "1,2,3"), "six numbers"),
+    (("--shots", "-3"), "shots per viewpoint"),
+    (("--set", "sensor.phase_steps=2"), "sensor.phase_steps"),
+    (("--set", "world.pose_error_mm=-1"), "world.pose_error_mm"),
+    (("--resolution", "10x10"), "too small to measure"),
+])
+def test_scan_bad_input_exits_2_with_one_error_line(args, message):
+    result = run("scan", "step_block", "--quiet", *args)
+    assert result.returncode == 2
+    lines = result.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("error: ") and message in lines[0]

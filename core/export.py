@@ -1,0 +1,109 @@
+"""Files the command line writes: point clouds (PLY), cause maps and fringe images (PNG), JSON."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import cv2
+import numpy as np
+import open3d as o3d
+
+from core.scanner import CAUSE_NAMES, Scan
+
+# one colour per cause (RGB), in CAUSE_NAMES order
+CAUSE_COLOURS = np.array([
+    [46, 160, 67],    # valid: green
+    [40, 40, 40],     # background: near black
+    [70, 90, 200],    # shadow: blue
+    [250, 220, 40],   # glare: yellow
+    [200, 60, 200],   # low contrast: magenta
+    [240, 130, 30],   # out of focus: orange
+    [220, 40, 40],    # grazing: red
+], np.uint8)
+
+
+def write_points(path: str | Path, points, **attributes) -> None:
+    """Write points (n, 3) mm as a binary PLY with extra per-point scalar ``attributes`` (n,).
+
+    An attribute named ``colors`` may be (n, 3) uint8.
+    """
+    cloud = o3d.t.geometry.PointCloud(o3d.core.Tensor(np.asarray(points, np.float32)))
+    for name, values in attributes.items():
+        values = np.asarray(values)
+        if name == "colors":
+            cloud.point["colors"] = o3d.core.Tensor(values.astype(np.uint8))
+        else:
+            cloud.point[name] = o3d.core.Tensor(values.astype(np.float32).reshape(-1, 1))
+    if not o3d.t.io.write_point_cloud(str(path), cloud):
+        raise OSError(f"could not write {path}")
+
+
+def cause_image(causes: np.ndarray, counts: dict[str, int] | None = None) -> np.ndarray:
+    """(h, w + legend, 3) uint8 RGB: the cause map coloured, with a legend panel at the right.
+
+    Examples
+    --------
+    >>> cause_image(np.zeros((64, 80), np.uint8)).shape
+    (64, 300, 3)
+    """
+    h, w = causes.shape
+    image = CAUSE_COLOURS[causes]
+    panel = np.full((h, 220, 3), 255, np.uint8)
+    scale = max(0.4, min(0.6, h / 900))
+    for code, name in enumerate(CAUSE_NAMES):
+        top = int(8 + code * (h - 16) / len(CAUSE_NAMES))
+        size = max(6, min(18, int((h - 16) / len(CAUSE_NAMES)) - 4))
+        cv2.rectangle(panel, (10, top), (10 + size, top + size), CAUSE_COLOURS[code].tolist(), -1)
+        label = name.replace("_", " ")
+        if counts is not None:
+            label += f" {counts[name]:,}"
+        cv2.putText(panel, label, (16 + size, top + size - 2), cv2.FONT_HERSHEY_SIMPLEX, scale,
+                    (0, 0, 0), 1, cv2.LINE_AA)
+    return np.hstack([image, panel])
+
+
+def write_png(path: str | Path, rgb_or_grey: np.ndarray) -> None:
+    """Write an RGB (h, w, 3) or grey (h, w) uint8 image as PNG."""
+    image = rgb_or_grey if rgb_or_grey.ndim == 2 else cv2.cvtColor(rgb_or_grey, cv2.COLOR_RGB2BGR)
+    if not cv2.imwrite(str(path), image):
+        raise OSError(f"could not write {path}")
+
+
+def write_json(path: str | Path, data: dict) -> None:
+    Path(path).write_text(json.dumps(data, indent=2) + "\n")
+
+
+def scan_summary(scan: Scan) -> dict:
+    """The scan.json block: pixels per cause, points, σ, time, and the truth beside them."""
+    truth, verdict = scan.true_causes, scan.causes
+    lost = (truth != 0) & (truth != 1)
+    return {
+        "pixels": scan.counts(),
+        "pixels_truth": scan.counts(truth=True),
+        "cause_agreement": round(float((truth == verdict).mean()), 4),
+        "lost_agreement": round(float((verdict[lost] != 0).mean()), 4) if lost.any() else None,
+        "points": int(len(scan.points)),
+        "sigma_mm": round(float(np.median(scan.sigma_mm)), 5) if len(scan.points) else None,
+        "sigma_p90_mm": round(float(np.percentile(scan.sigma_mm, 90)), 5)
+        if len(scan.points) else None,
+        "time_s": round(scan.time_s, 3),
+        "view": {"position_mm": np.round(scan.viewpoint.position, 4).tolist(),
+                 "direction": np.round(scan.viewpoint.direction, 6).tolist(),
+                 "up": np.round(scan.viewpoint.up, 6).tolist(),
+                 "standoff_mm": scan.viewpoint.standoff_mm, "shots": scan.viewpoint.shots},
+    }
+
+
+def write_scan(out_dir: str | Path, scan: Scan, extra: dict | None = None) -> dict:
+    """Write scan.json, points.ply, causes.png and fringe.png into ``out_dir``."""
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    summary = {**(extra or {}), **scan_summary(scan)}
+    write_json(out / "scan.json", summary)
+    write_points(out / "points.ply", scan.points, sigma_mm=scan.sigma_mm,
+                 modulation_dn=scan.modulation_dn)
+    write_png(out / "causes.png", cause_image(scan.causes, scan.counts()))
+    if scan.fringe_image is not None:
+        write_png(out / "fringe.png", scan.fringe_image)
+    return summary
