@@ -13,8 +13,10 @@ cause map is kept beside the sensor's so tests can measure how often the sensor 
 
 from __future__ import annotations
 
+import concurrent.futures
 import dataclasses
 import functools
+import os
 import time
 
 import cv2
@@ -35,6 +37,8 @@ CAUSE_NAMES = ("valid", "background", "shadow", "glare", "low_contrast", "out_of
                "grazing")
 VALID, BACKGROUND, SHADOW, GLARE, LOW_CONTRAST, OUT_OF_FOCUS, GRAZING = range(7)
 NO_HIT = np.iinfo(np.uint32).max
+PIECES = 4  # exposure runs in this many pieces (fixed, so a seed gives one scan everywhere)
+THREADS = max(1, min(PIECES, os.cpu_count() or 1))
 
 
 @dataclasses.dataclass(frozen=True)
@@ -49,7 +53,7 @@ class WorldScene:
     settings : WorldSettings
     mesh : trimesh.Trimesh
         The as-built surface in the robot base frame (mm).
-    corner_normals : (n_faces, 3, 3) float
+    corner_normals : (n_faces, 3, 3) float32
         Shading normals at the triangle corners, base frame.
     scene : open3d.t.geometry.RaycastingScene
     part_from_base : (4, 4) float
@@ -81,8 +85,9 @@ def build_world_scene(part: Part, world: World | None = None,
                         o3d.core.Tensor(built.faces.astype(np.uint32)))
     # one query commits the scene's BVH now, not lazily inside a later (threaded) call
     scene.cast_rays(o3d.core.Tensor(np.array([[0, 0, 0, 0, 0, 1]], np.float32)))
-    return WorldScene(part, world, settings, built, corner_normals(built, settings.crease_deg),
-                      scene, np.linalg.inv(part.placement), bool(part.repair.watertight))
+    return WorldScene(part, world, settings, built,
+                      corner_normals(built, settings.crease_deg).astype(np.float32), scene,
+                      np.linalg.inv(part.placement), bool(part.repair.watertight))
 
 
 @dataclasses.dataclass(frozen=True)
@@ -298,8 +303,10 @@ def _illuminate(ws: WorldScene, tc, sensor: SensorConfig, cam, proj, pose) -> _L
     cos_projector = np.einsum("ij,ij->i", normals, to_proj)
     lit = in_frustum & ~blocked & (cos_projector > 0)
 
-    m = {k: v.astype(np.float32) for k, v in ws.world.materials_at(
-        trimesh.transform_points(points, ws.part_from_base)).items()}
+    # regions are in the part's frame; a one-region world needs no coordinates at all
+    local = (trimesh.transform_points(points, ws.part_from_base) if len(ws.world.regions) > 1
+             else points)
+    m = {k: v.astype(np.float32) for k, v in ws.world.materials_at(local).items()}
     projector_dn = sensor.projector_dn * sensor.exposure
     full_white = phong(normals, to_proj, to_camera, proj_distance, 0.0, m["kd"], m["ks"], m["n"],
                        m["albedo"], ambient=0.0, diffuse=projector_dn,
@@ -388,17 +395,23 @@ def _expose(ambient, full_white, amplitude, phases, sensor: SensorConfig, shots,
     for _ in range(shots):  # the black and white frames, always exposed frame by frame
         out["black"] = out["black"] + _frame(ambient, sensor, rng)
         out["white"] = out["white"] + _frame(ambient + full_white, sensor, rng)
-    for index, expose in ((np.flatnonzero(near_limit), _frames),
-                          (np.flatnonzero(~near_limit), _sums)):
-        got = expose(offset[index], [b[index] for b in amplitude], [p[index] for p in phases],
-                     sensor, shots, rng)
+    # each kind of exposure in pieces on several threads (numpy releases the GIL in its loops),
+    # each piece with its own child generator
+    jobs = [(index, expose) for mask, expose in ((near_limit, _frames), (~near_limit, _sums))
+            for index in np.array_split(np.flatnonzero(mask), PIECES // 2)]
+    with concurrent.futures.ThreadPoolExecutor(THREADS) as pool:
+        results = list(pool.map(
+            lambda job: job[1](offset[job[0]], [b[job[0]] for b in amplitude],
+                               [p[job[0]] for p in phases], sensor, shots, job[2]),
+            [(index, expose, child) for (index, expose), child in zip(jobs, rng.spawn(len(jobs)))]))
+    for (index, _), got in zip(jobs, results):
         for key, value in got.items():
             if isinstance(value, list):
-                out.setdefault(key, [np.zeros(len(offset)) for _ in value])
+                out.setdefault(key, [np.zeros(len(offset), np.float32) for _ in value])
                 for whole, piece in zip(out[key], value):
                     whole[index] = piece
             else:
-                out.setdefault(key, np.zeros(len(offset)))[index] = value
+                out.setdefault(key, np.zeros(len(offset), np.float32))[index] = value
     return out
 
 

@@ -207,9 +207,10 @@ def modulation_transfer(frequency, blur_px) -> np.ndarray:
     The product of the pixel's box aperture (sinc) and a uniform defocus disc of diameter
     ``blur_px`` (2·J1(πbν)/(πbν)); aliasing and blur both lower modulation.
     """
-    nu = np.abs(np.asarray(frequency, float))
-    x = np.pi * np.asarray(blur_px, float) * nu
-    disc = np.where(x > 1e-6, 2 * scipy.special.j1(x) / np.where(x > 1e-6, x, 1.0), 1.0)
+    nu = np.abs(np.asarray(frequency))
+    x = np.pi * np.asarray(blur_px) * nu
+    safe = np.where(x > 1e-6, x, 1.0)
+    disc = np.where(x > 1e-6, 2 * scipy.special.j1(safe) / safe, 1.0)
     return np.abs(np.sinc(nu) * disc)
 
 

@@ -158,7 +158,7 @@ class World:
     def region_index(self, points) -> np.ndarray:
         """(n,) int: the material region of each part-frame point (n, 3) mm."""
         index = np.zeros(len(points), int)
-        for i, (_, region, _) in enumerate(self.regions):
+        for i, (_, region, _) in enumerate(self.regions[1:], start=1):  # the first is the base
             index[region.contains(points)] = i
         return index
 
