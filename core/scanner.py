@@ -28,7 +28,7 @@ from core import fringe, sensor as instrument
 from core.constraints import TaskConstraints
 from core.errors import InputError
 from core.part import Part, corner_normals
-from core.reflectance import PhongMaterial, phong
+from core.reflectance import PhongMaterial
 from core.sensor import SensorConfig
 from core.viewpoint import Viewpoint, sensor_frame
 from core.world import World, WorldSettings, plain_world
@@ -307,11 +307,8 @@ def _illuminate(ws: WorldScene, tc, sensor: SensorConfig, cam, proj, pose) -> _L
     local = (trimesh.transform_points(points, ws.part_from_base) if len(ws.world.regions) > 1
              else points)
     m = {k: v.astype(np.float32) for k, v in ws.world.materials_at(local).items()}
-    projector_dn = sensor.projector_dn * sensor.exposure
-    full_white = phong(normals, to_proj, to_camera, proj_distance, 0.0, m["kd"], m["ks"], m["n"],
-                       m["albedo"], ambient=0.0, diffuse=projector_dn,
-                       specular=projector_dn * (m["n"] + 2) / 2,
-                       reference_mm=float(np.hypot(sensor.baseline_mm, tc.standoff_mm))) * lit
+    full_white = instrument.projector_light(normals, to_proj, to_camera, proj_distance, m, tc,
+                                            sensor) * lit
     ambient = ws.settings.ambient_dn * sensor.exposure * m["ka"] * m["albedo"]
 
     # fringe amplitude per level after the pixel aperture and the defocus blur

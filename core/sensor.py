@@ -16,6 +16,8 @@ import math
 import numpy as np
 import scipy.special
 
+from core.reflectance import phong
+
 from core.constraints import TaskConstraints
 from core.errors import InputError
 from core.settings import setting
@@ -224,3 +226,32 @@ def phase_sigma(modulation_dn, sigma_dn, steps: int, shots: int) -> np.ndarray:
     """σ_φ = √2·σ_I / (√(M·N)·B): phase noise of N-step phase shifting, M shots (Surrel 1997)."""
     return np.sqrt(2.0) * np.asarray(sigma_dn) / (np.sqrt(shots * steps) *
                                                    np.asarray(modulation_dn))
+
+
+def projector_light(normals, to_projector, to_camera, distance_mm, material: dict,
+                    tc: TaskConstraints, sensor: SensorConfig):
+    """Camera levels (DN) the projector's full white adds at surface points (Eqn 2.11).
+
+    Phong with the specular lobe energy-normalised by (n + 2)/2 (so a narrow lobe is a bright
+    one) and the 1/d² fall-off referred to the distance from the projector to the point on
+    the camera axis at S. Where the light is behind the surface it adds nothing.
+
+    Parameters
+    ----------
+    normals, to_projector, to_camera : (n, 3) float
+        Unit vectors at the points.
+    distance_mm : (n,) float
+        Projector to point (mm).
+    material : dict of (n,) or scalar float
+        ``kd``, ``ks``, ``n``, ``albedo`` (and ``ka``, unused here).
+
+    Returns
+    -------
+    (n,) float
+        The white-minus-black level, before the camera's noise.
+    """
+    level = sensor.projector_dn * sensor.exposure
+    return phong(normals, to_projector, to_camera, distance_mm, 0.0, material["kd"],
+                 material["ks"], material["n"], material["albedo"], ambient=0.0, diffuse=level,
+                 specular=level * (np.asarray(material["n"]) + 2) / 2,
+                 reference_mm=float(np.hypot(sensor.baseline_mm, tc.standoff_mm)))

@@ -30,6 +30,7 @@ SECTIONS = {
     "sensor": "core.sensor:SensorConfig",
     "material": "core.reflectance:PhongMaterial",
     "world": "core.world:WorldSettings",
+    "plan": "core.planning.initial:PlanSettings",
     "loop": "core.loop:LoopSettings",
 }
 

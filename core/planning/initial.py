@@ -1,0 +1,315 @@
+"""f0 (Eqn 2.9, Fig 4): the bounding-box planner, M ↦ V0.
+
+The tessellated model is divided into patches by triangle normal; each patch gets a box with
+up (its mean normal), front (the robot cell's motion direction) and right (right-hand rule);
+the box is divided evenly into tiles the size of the field of view, and into layers where it
+is deeper than the focus range; each tile's viewpoint lies on its up line at the standoff,
+looking back down.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+
+from core.constraints import TaskConstraints
+from core.errors import InputError
+from core.part import Part
+from core.planning.coverage import Surface, measurable, resting_faces
+from core.planning.patches import segment
+from core.settings import setting
+from core.viewpoint import Viewpoint
+
+MIN_PIXELS_ACROSS = 32
+TILTS_DEG = (20.0, 35.0, 50.0)  # tried when a tile's straight view is blocked
+
+
+@dataclasses.dataclass(frozen=True)
+class PlanSettings:
+    """Settings ``plan.*`` of the initial planner f0 and the planner's coverage prediction."""
+
+    patch_angle_deg: float = setting(
+        35.0, "deg", "patch segmentation: normals in a patch lie within this of its direction")
+    overlap: float = setting(0.1, "", "share of the field that neighbouring tiles overlap, 0-0.9")
+    front_azimuth_deg: float = setting(
+        0.0, "deg", "front: the robot cell's motion direction in the base x-y plane (0 = +x)")
+    fixture: str = setting(
+        "bottom", "", "fixture plane: bottom (the part's lowest point), none, or a height in mm")
+    max_viewpoints: int = setting(400, "", "cap on the viewpoints f0 may plan")
+    coverage_spacing_mm: float = setting(
+        3.0, "mm", "spacing of the surface samples that predict coverage")
+
+    def __post_init__(self):
+        if not (0 < self.patch_angle_deg < 90):
+            raise InputError("plan.patch_angle_deg must lie between 0 and 90 degrees")
+        if not (0 <= self.overlap <= 0.9):
+            raise InputError(f"plan.overlap must lie between 0 and 0.9 (got {self.overlap!r})")
+        if not math.isfinite(self.front_azimuth_deg):
+            raise InputError("plan.front_azimuth_deg must be a finite angle")
+        if not (isinstance(self.max_viewpoints, int) and self.max_viewpoints >= 1):
+            raise InputError("plan.max_viewpoints must be a whole number of at least 1")
+        if not (self.coverage_spacing_mm > 0):
+            raise InputError("plan.coverage_spacing_mm must be positive")
+        if self.fixture not in ("bottom", "none"):
+            try:
+                float(self.fixture)
+            except ValueError:
+                raise InputError(f"plan.fixture must be bottom, none or a height in mm "
+                                 f"(got {self.fixture!r})") from None
+
+    @property
+    def front(self) -> np.ndarray:
+        a = math.radians(self.front_azimuth_deg)
+        return np.array([math.cos(a), math.sin(a), 0.0])
+
+    def fixture_z(self, part: Part) -> float | None:
+        """The fixture plane's height in the base frame (mm), or None."""
+        if self.fixture == "none":
+            return None
+        if self.fixture == "bottom":
+            return float(part.placed().bounds[0, 2])
+        return float(self.fixture)
+
+
+@dataclasses.dataclass(frozen=True)
+class Tile:
+    """One small bounding box of f0 and the triangles it holds.
+
+    Attributes
+    ----------
+    patch : int
+    faces : (m,) int
+        Triangles of the placed M with samples in this tile.
+    samples : (k,) int
+        The area samples (of :class:`~core.planning.coverage.Surface`) in this tile.
+    right, front, up : (3,) float
+        The box's axes (base frame); up is the patch's area-weighted mean normal.
+    lower, upper : (3,) float
+        The box in (right, front, up) coordinates (mm).
+    """
+
+    patch: int
+    faces: np.ndarray
+    samples: np.ndarray
+    right: np.ndarray
+    front: np.ndarray
+    up: np.ndarray
+    lower: np.ndarray
+    upper: np.ndarray
+
+
+def patch_axes(up, front) -> np.ndarray:
+    """(3, 3) float: rows right, front, up of a patch box; front is the cell's front made
+    perpendicular to up (or base z, then x, where the two are nearly parallel)."""
+    up = up / np.linalg.norm(up)
+    for candidate in (np.asarray(front, float), np.array([0.0, 0, 1]), np.array([1.0, 0, 0])):
+        f = candidate - (candidate @ up) * up
+        if np.linalg.norm(f) > 0.3:
+            f /= np.linalg.norm(f)
+            return np.array([np.cross(f, up), f, up])
+    raise AssertionError("no front direction")  # three candidates cannot all be parallel to up
+
+
+def _layers(depth_span, usable):
+    return max(1, math.ceil(depth_span / usable - 1e-9))
+
+
+def tiles(surf: Surface, samples, faces, patch: int, axes, tc: TaskConstraints,
+          overlap: float) -> list[Tile]:
+    """Divide one patch's box evenly into tiles of the field of view and layers of focus.
+
+    The box holds the patch's area samples (so a triangle larger than a tile is shared out
+    among tiles). It is cut into the fewest equal cells whose fields, L x W across and
+    D2 − D1 deep, overlapping their neighbours by the share ``overlap``, span it.
+    """
+    coords = surf.points[samples] @ axes.T  # (m, 3) in right, front, up
+    lower, upper = coords.min(axis=0), coords.max(axis=0)
+    near, far = tc.focus_limits_mm
+    size = np.array([tc.fov_mm[0], tc.fov_mm[1], far - near])
+    span = upper - lower
+    # n tiles of size F overlapping by a share o reach F + (n - 1)·F·(1 - o)
+    counts = np.where(span > size, np.ceil((span - size) / (size * (1 - overlap)) - 1e-9) + 1,
+                      1).astype(int)
+    cell = np.minimum(((coords - lower) / np.maximum(span, 1e-9) * counts).astype(int),
+                      counts - 1)
+    key = (cell[:, 0] * counts[1] + cell[:, 1]) * counts[2] + cell[:, 2]
+    order = np.argsort(key, kind="stable")
+    groups = np.split(order, np.flatnonzero(np.diff(key[order])) + 1)
+    out = []
+    for group in groups:  # one per non-empty tile
+        held = np.unique(surf.face[samples[group]])
+        out.append(Tile(patch, held, samples[group], axes[0], axes[1], axes[2],
+                        coords[group].min(axis=0), coords[group].max(axis=0)))
+    return out
+
+
+def tile_viewpoint(tile: Tile, tc: TaskConstraints, **kwargs) -> Viewpoint:
+    """The tile's viewpoint: on its up line, at S from its middle depth where the focus range
+    allows, else as close to S as keeps all of it within D1..D2; looking along −up."""
+    near, far = tc.focus_limits_mm
+    middle = (tile.lower + tile.upper) / 2
+    height = middle[2] + tc.standoff_mm
+    height = min(max(height, tile.upper[2] + near), tile.lower[2] + far)
+    axes = np.array([tile.right, tile.front, tile.up])
+    position = np.array([middle[0], middle[1], height]) @ axes
+    return Viewpoint(position, -tile.up, tile.front, standoff_mm=height - middle[2], **kwargs)
+
+
+def rotate(vectors, axis, angle_deg: float) -> np.ndarray:
+    """Rotate (..., 3) ``vectors`` about the unit ``axis`` by ``angle_deg`` (Rodrigues)."""
+    axis = np.asarray(axis, float) / np.linalg.norm(axis)
+    a = math.radians(angle_deg)
+    v = np.asarray(vectors, float)
+    return (v * math.cos(a) + np.cross(axis, v) * math.sin(a)
+            + np.outer(v @ axis, axis).reshape(v.shape) * (1 - math.cos(a)))
+
+
+def unblocked(view: Viewpoint, tile: Tile, surf: Surface, tc: TaskConstraints, sensor=None,
+              material=None) -> Viewpoint | None:
+    """The tile's view, or a tilted one when M blocks the straight view of most of the tile.
+
+    A straight view predicted to measure under half of the tile's samples (a pocket's inner
+    wall seen through the part, say) is swapped for the best of views tilted by TILTS_DEG
+    about the tile's right and front axes around the same target. None if nothing helps.
+    """
+    def share(v):
+        return float(measurable(surf, v, tc, sensor, material)[tile.samples].mean())
+
+    best, best_share = view, share(view)
+    if best_share >= 0.5:
+        return view
+    for axis in (tile.right, tile.front):
+        for tilt in TILTS_DEG:
+            for sign in (1.0, -1.0):
+                direction = rotate(view.direction, axis, sign * tilt)
+                up = rotate(view.up, axis, sign * tilt)
+                candidate = dataclasses.replace(
+                    view, position=view.target - view.standoff_mm * direction,
+                    direction=direction, up=up)
+                if surf.fixture_z is not None and candidate.position[2] < surf.fixture_z:
+                    continue
+                got = share(candidate)
+                if got > best_share:
+                    best, best_share = candidate, got
+    return best if best_share > 0 else None
+
+
+def prune(viewpoints: list[Viewpoint], matrix: np.ndarray, weights: np.ndarray,
+          tolerance: float = 0.002) -> list[int]:
+    """Indices of the viewpoints kept after dropping those the others make redundant.
+
+    Views are visited from the one predicted to measure least; a view goes when what only it
+    measures is under ``tolerance`` of the expected area. ``matrix`` is (views, samples) bool.
+    """
+    keep = np.ones(len(viewpoints), bool)
+    counts = matrix.sum(axis=0).astype(int)
+    total = float(weights.sum())
+    for i in np.argsort((matrix * weights).sum(axis=1), kind="stable"):  # one pass per view
+        only_here = matrix[i] & (counts == 1)
+        if float(weights[only_here].sum()) < tolerance * total:
+            keep[i] = False
+            counts -= matrix[i]
+    return [int(i) for i in np.flatnonzero(keep)]
+
+
+def check_scale(mesh, tc: TaskConstraints, settings: PlanSettings) -> None:
+    """Raise :class:`InputError` when the field is far too large for the part, or so small
+    that more than ``plan.max_viewpoints`` would follow."""
+    extent = float(mesh.extents.max())
+    if extent / tc.point_spacing_mm < MIN_PIXELS_ACROSS:
+        raise InputError(f"the part is {extent:.1f} mm across, only {extent / tc.point_spacing_mm:.0f} "
+                         f"px at the {tc.point_spacing_mm:.3f} mm point spacing: the field of view "
+                         f"{tc.fov_mm[0]:g}x{tc.fov_mm[1]:g} mm is far too large for it; choose a "
+                         "smaller tc.fov_mm (or a finer tc.resolution_px)")
+    tile_area = tc.fov_mm[0] * tc.fov_mm[1] * (1 - settings.overlap) ** 2
+    estimate = mesh.area / tile_area
+    if estimate > settings.max_viewpoints:
+        raise InputError(f"a {tc.fov_mm[0]:g}x{tc.fov_mm[1]:g} mm field would need about "
+                         f"{estimate:,.0f} viewpoints to cover {mesh.area:,.0f} mm², over "
+                         f"plan.max_viewpoints = {settings.max_viewpoints}; enlarge tc.fov_mm or "
+                         "raise the cap with --set plan.max_viewpoints=N")
+
+
+def initial_viewpoints(surf: Surface, tc: TaskConstraints, settings: PlanSettings | None = None,
+                       sensor=None, material=None) -> tuple[list[Viewpoint], list[Tile]]:
+    """f0 (Eqn 2.9): the initial viewpoint set V0 of the bounding-box method (Fig 4).
+
+    Parameters
+    ----------
+    surf : Surface
+        M placed in the robot cell, with its area samples and fixture plane
+        (:func:`core.planning.coverage.surface`).
+    tc : TaskConstraints
+    settings : PlanSettings, optional
+    sensor : SensorConfig, optional
+    material : PhongMaterial, optional
+        The nominal material the planner is told.
+
+    Returns
+    -------
+    viewpoints : list of Viewpoint
+        V0, ``cause="initial"``, ``k=0``, ids from 0; none below the fixture plane; a tile
+        whose straight view M blocks gets a tilted one (:func:`unblocked`); views that add
+        next to nothing to the others are left out (:func:`prune`).
+    tiles : list of Tile
+        The tile of each viewpoint, in the same order.
+
+    Raises
+    ------
+    InputError
+        A field of view far too large for the part, or one needing over the viewpoint cap.
+    """
+    settings = settings or PlanSettings()
+    check_scale(surf.mesh, tc, settings)
+    mesh = surf.mesh
+    cos2 = math.cos(math.radians(tc.theta2_deg))
+    samples_of = np.split(np.argsort(surf.face, kind="stable"),
+                          np.cumsum(np.bincount(surf.face, minlength=len(mesh.faces)))[:-1])
+    pending = np.flatnonzero(~resting_faces(mesh, surf.fixture_z))
+    planned: list[Tile] = []
+    patches = 0
+    for _ in range(8):  # faces too oblique for their tile go round again as new patches
+        leftover = []
+        for faces in segment(mesh, settings.patch_angle_deg, pending):
+            up = (mesh.face_normals[faces] * mesh.area_faces[faces, None]).sum(axis=0)
+            if np.linalg.norm(up) < 1e-9:
+                continue
+            axes = patch_axes(up, settings.front)
+            steep = mesh.face_normals[faces] @ axes[2] < cos2
+            leftover.append(faces[steep])
+            faces = faces[~steep]
+            if len(faces) == 0:
+                continue
+            samples = np.concatenate([samples_of[f] for f in faces])
+            if len(samples) == 0:  # too small to hold a sample: nothing to plan for
+                continue
+            patches += 1
+            # the sensor's up along front, or along right (the wrist turned a quarter) where
+            # that takes fewer tiles
+            options = [tiles(surf, samples, faces, patches - 1, a, tc, settings.overlap)
+                       for a in (axes, np.array([-axes[1], axes[0], axes[2]]))]
+            planned += min(options, key=len)
+            if len(planned) > settings.max_viewpoints:
+                raise InputError(f"f0 needs over plan.max_viewpoints = {settings.max_viewpoints}"
+                                 " viewpoints for this part; enlarge tc.fov_mm or raise the cap")
+        pending = np.concatenate(leftover) if leftover else np.array([], int)
+        if len(pending) == 0:
+            break
+    viewpoints, kept = [], []
+    for tile in planned:
+        view = tile_viewpoint(tile, tc, id=len(viewpoints), k=0, cause="initial")
+        if surf.fixture_z is not None and view.position[2] < surf.fixture_z:
+            continue  # the table is in the way: no viewpoint from below it
+        view = unblocked(view, tile, surf, tc, sensor, material)
+        if view is not None:
+            viewpoints.append(view)
+            kept.append(tile)
+    # tiles of neighbouring patches overlap in what they see: drop the views others make
+    # redundant, then number the rest
+    matrix = np.array([measurable(surf, v, tc, sensor, material) for v in viewpoints])
+    chosen = prune(viewpoints, matrix, np.where(surf.expected, surf.weight, 0.0)) if len(
+        viewpoints) else []
+    return ([dataclasses.replace(viewpoints[i], id=n) for n, i in enumerate(chosen)],
+            [kept[i] for i in chosen])
