@@ -1,4 +1,4 @@
-"""Command line: ``python -m core parts | config | part PART | scan PART``.
+"""Command line: ``python -m core parts | config | part PART | views PART | scan PART``.
 
 Exit 0 on success; exit 2 on bad input with one line on stderr starting ``error:``.
 """
@@ -39,6 +39,12 @@ def _parser() -> argparse.ArgumentParser:
                            "above the part's bounding-box centre at the standoff, looking down")
     scan.add_argument("--shots", type=int, default=1, help="measurements averaged (M)")
     _common_options(scan)
+
+    views = commands.add_parser("views", help="plan the initial viewpoints V0 with f0")
+    views.add_argument("part", help="a sample part's name or a mesh file path")
+    views.add_argument("--baseline", action="store_true",
+                       help="also plan by greedy set cover, for comparison")
+    _common_options(views)
     return parser
 
 
@@ -71,6 +77,39 @@ def _parse_view(text: str) -> tuple[np.ndarray, np.ndarray]:
     if numbers.shape != (6,) or not np.isfinite(numbers).all():
         raise InputError(f"--view takes six numbers px,py,pz,vx,vy,vz (got {text!r})")
     return numbers[:3], numbers[3:]
+
+
+def _views(args) -> None:
+    import time
+
+    from core import settings
+    from core.export import write_viewpoints
+    from core.planning.coverage import coverage, surface
+    from core.planning.initial import initial_viewpoints
+    from core.planning.setcover import set_cover_viewpoints
+    from core.samples import resolve_part
+
+    values = _settings(args)
+    tc, plan = settings.build("tc", values), settings.build("plan", values)
+    sensor, material = settings.build("sensor", values), settings.build("material", values)
+    part, _ = resolve_part(args.part, args.units)  # the planner is given M, never the world
+    surf = surface(part, plan.fixture_z(part), plan.coverage_spacing_mm, seed=args.seed)
+    start = time.perf_counter()
+    views, tiles = initial_viewpoints(surf, tc, plan, sensor, material)
+    elapsed = time.perf_counter() - start
+    _, fraction = coverage(surf, views, tc, sensor, material)
+    out = Path(args.out or Path("out") / part.name)
+    out.mkdir(parents=True, exist_ok=True)
+    write_viewpoints(out / "viewpoints.csv", views)
+    print(f"{part.name}: V0 = {len(views)} viewpoints on {len({t.patch for t in tiles})} "
+          f"patches, predicted coverage {fraction:.3f}, f0 {elapsed:.2f} s -> "
+          f"{out / 'viewpoints.csv'}")
+    if args.baseline:
+        start = time.perf_counter()
+        baseline, covered = set_cover_viewpoints(surf, tc, sensor, material, target=fraction,
+                                                 seed=args.seed)
+        print(f"  set cover: {len(baseline)} viewpoints, predicted coverage {covered:.3f}, "
+              f"{time.perf_counter() - start:.2f} s")
 
 
 def _scan(args) -> None:
@@ -132,6 +171,8 @@ def _run(args) -> None:
         print(config_table())
     elif args.command == "scan":
         _scan(args)
+    elif args.command == "views":
+        _views(args)
     elif args.command == "part":
         from core.samples import resolve_part
         part, _ = resolve_part(args.part, args.units)

@@ -74,6 +74,20 @@ def write_json(path: str | Path, data: dict) -> None:
     Path(path).write_text(json.dumps(data, indent=2) + "\n")
 
 
+VIEWPOINT_COLUMNS = ("id", "k", "cause", "px_mm", "py_mm", "pz_mm", "vx", "vy", "vz",
+                     "ux", "uy", "uz", "standoff_mm", "shots")
+
+
+def write_viewpoints(path: str | Path, viewpoints) -> None:
+    """Write viewpoints as CSV: id, k, cause, position (mm), direction, up, standoff, shots."""
+    rows = [",".join(VIEWPOINT_COLUMNS)]
+    for v in viewpoints:
+        numbers = np.concatenate([v.position.round(4), v.direction.round(6), v.up.round(6)]) + 0.0
+        rows.append(",".join([str(v.id), str(v.k), v.cause, *(f"{x:g}" for x in numbers),
+                              f"{v.standoff_mm:g}", str(v.shots)]))
+    Path(path).write_text("\n".join(rows) + "\n")
+
+
 def scan_summary(scan: Scan) -> dict:
     """The scan.json block: pixels per cause, points, σ, time, and the truth beside them."""
     truth, verdict = scan.true_causes, scan.causes

@@ -112,3 +112,19 @@ def test_scan_bad_input_exits_2_with_one_error_line(args, message):
     assert result.returncode == 2
     lines = result.stderr.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith("error: ") and message in lines[0]
+
+
+def test_views_writes_v0_and_compares_with_the_baseline(tmp_path):
+    result = run("views", "two_tone_plate", "--baseline", "--out", str(tmp_path))
+    assert result.returncode == 0, result.stderr
+    assert "V0 = 5 viewpoints" in result.stdout and "set cover: 5 viewpoints" in result.stdout
+    rows = (tmp_path / "viewpoints.csv").read_text().strip().splitlines()
+    assert rows[0].startswith("id,k,cause,px_mm") and len(rows) == 6
+    top = [r for r in rows[1:] if r.split(",")[8] == "-1"]  # looking straight down
+    assert len(top) == 1 and float(top[0].split(",")[12]) == 600.0
+
+
+def test_views_with_a_field_needing_thousands_of_views_says_how_to_fix_it():
+    result = run("views", "pillar", "--set", "tc.fov_mm=5x4")
+    assert result.returncode == 2 and "plan.max_viewpoints" in result.stderr
+    assert len(result.stderr.strip().splitlines()) == 1
