@@ -1,4 +1,4 @@
-"""Command line: ``python -m core parts | config | part PART | views PART | scan PART``.
+"""Command line: ``python -m core parts | config | part PART | views PART | scan PART | plan PART``.
 
 Exit 0 on success; exit 2 on bad input with one line on stderr starting ``error:``.
 """
@@ -45,6 +45,12 @@ def _parser() -> argparse.ArgumentParser:
     views.add_argument("--baseline", action="store_true",
                        help="also plan by greedy set cover, for comparison")
     _common_options(views)
+
+    plan = commands.add_parser("plan", help="plan V0, run the feedback loop to the switch K")
+    plan.add_argument("part", help="a sample part's name or a mesh file path")
+    plan.add_argument("--max-iter", type=int, metavar="K", help="feedback iterations at most "
+                      "(loop.max_iter)")
+    _common_options(plan)
     return parser
 
 
@@ -77,6 +83,50 @@ def _parse_view(text: str) -> tuple[np.ndarray, np.ndarray]:
     if numbers.shape != (6,) or not np.isfinite(numbers).all():
         raise InputError(f"--view takes six numbers px,py,pz,vx,vy,vz (got {text!r})")
     return numbers[:3], numbers[3:]
+
+
+def _plan(args) -> None:
+    from core import settings
+    from core.export import viewpoint_record, write_json, write_table1, write_viewpoints
+    from core.loop import FeedbackLoop
+    from core.samples import resolve_part
+
+    values = _settings(args)
+    if args.max_iter is not None:
+        values.update(settings.parse_assignments([f"loop.max_iter={args.max_iter}"]))
+    for section in settings.SECTIONS:  # every bad setting is reported before any work
+        settings.build(section, values)
+    part, world = resolve_part(args.part, args.units)
+    out = Path(args.out or Path("out") / part.name)
+
+    def say(text):
+        if not args.quiet:
+            print(text, file=sys.stderr, flush=True)
+
+    say(f"plan {part.name}: f0 and the measurable surface ...")
+    loop = FeedbackLoop(part, world, values, seed=args.seed)
+    say(f"  V0: {len(loop.viewpoints)} viewpoints; measurable {loop.measurable_coverage:.3f}")
+    loop.run(lambda r: say(
+        f"  k={r.k}: {r.new_viewpoints} new, {r.viewpoints} in V, {r.points:,} points, "
+        f"u={r.u:.4f} v={r.v_mm:.4f} mm Q={r.q:.4f} σ={r.sigma_mm:.4f} mm, "
+        f"coverage {r.coverage:.3f}, {r.time_s:.1f} s"))
+    out.mkdir(parents=True, exist_ok=True)
+    records = [r.as_dict() for r in loop.records]
+    report = {
+        "part": part_summary(part),
+        "iterations": records,
+        "stop": loop.stop,
+        "coverage": records[-1]["coverage"],
+        "measurable_coverage": round(loop.measurable_coverage, 6),
+        "viewpoints": [viewpoint_record(v) for v in loop.viewpoints],
+        "error_map": None,  # Δ (the error map) is not built yet
+        "seed": args.seed,
+        "settings": {k: settings.format_value(v) for k, v in values.items()},
+    }
+    write_json(out / "report.json", report)
+    write_table1(out / "table1.csv", loop.records)
+    write_viewpoints(out / "viewpoints.csv", loop.viewpoints)
+    say(f"  stop: {loop.stop['reason']} at k={loop.stop['k']} -> {out}")
 
 
 def _views(args) -> None:
@@ -173,6 +223,8 @@ def _run(args) -> None:
         _scan(args)
     elif args.command == "views":
         _views(args)
+    elif args.command == "plan":
+        _plan(args)
     elif args.command == "part":
         from core.samples import resolve_part
         part, _ = resolve_part(args.part, args.units)

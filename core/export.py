@@ -88,6 +88,28 @@ def write_viewpoints(path: str | Path, viewpoints) -> None:
     Path(path).write_text("\n".join(rows) + "\n")
 
 
+TABLE1_COLUMNS = ("k", "sigma_mm", "time_s", "points", "Q", "u", "v_mm", "viewpoints",
+                  "new_viewpoints", "coverage")
+
+
+def write_table1(path: str | Path, records) -> None:
+    """The paper's Table 1 (k, σ, time, points, Q) with u_k, v_k and the viewpoints, as CSV."""
+    rows = [",".join(TABLE1_COLUMNS)]
+    for r in records:
+        row = r.as_dict()
+        rows.append(",".join(f"{row[c]:.6g}" if isinstance(row[c], float) else str(row[c])
+                             for c in TABLE1_COLUMNS))
+    Path(path).write_text("\n".join(rows) + "\n")
+
+
+def viewpoint_record(v) -> dict:
+    """A viewpoint as report.json lists it (reachability joins with the robot check)."""
+    return {"id": v.id, "k": v.k, "position_mm": np.round(v.position, 4).tolist(),
+            "direction": np.round(v.direction, 6).tolist(), "up": np.round(v.up, 6).tolist(),
+            "standoff_mm": round(float(v.standoff_mm), 4), "shots": v.shots, "cause": v.cause,
+            "reachable": None, "joints_deg": None, "reach_reason": "not checked"}
+
+
 def scan_summary(scan: Scan) -> dict:
     """The scan.json block: pixels per cause, points, σ, time, and the truth beside them."""
     truth, verdict = scan.true_causes, scan.causes

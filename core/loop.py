@@ -1,9 +1,17 @@
-"""The feedback iteration's settings (Eqn 2.17-2.18): when the switch K closes."""
+"""The feedback iteration (Eqn 2.17): V ≐ f0(M, TC) ∪ g_k(I), Pc ≐ Γ(V), until the switch K.
+
+:class:`FeedbackLoop` is the one place that holds state over time: the viewpoints V, the
+scans that make up Pc, Λ's last evaluation and the Table 1 record of every iteration. Step
+it one iteration at a time (the app does) or run it to the switch K.
+"""
 
 from __future__ import annotations
 
 import dataclasses
 import math
+import time
+
+import numpy as np
 
 from core.errors import InputError
 from core.settings import setting
@@ -13,13 +21,17 @@ from core.settings import setting
 class LoopSettings:
     """Settings ``loop.*`` of the recursive planning process.
 
-    K closes when Q = |w·u_k + j·v_k| < q_tol (Eqn 2.18; the paper's set point is 0.025), or
-    after ``max_iter`` feedback iterations.
+    K closes when Q = |w·u_k + j·v_k| < q_tol (Eqn 2.18; the paper's set point is 0.025), when
+    g_k finds no new viewpoint, or after ``max_iter`` feedback iterations.
     """
 
     q_tol: float = setting(0.025, "", "Q tolerance: the switch K closes when Q < q_tol")
     w: float = setting(1.0, "mm", "weight w of the hole fraction u_k against v_k (mm) in Q")
     max_iter: int = setting(10, "", "k_max: most feedback iterations after V0's scan")
+    sigma_target_mm: float = setting(
+        0.1, "mm", "accuracy target: a fused σ above it marks the inaccuracy map IA")
+    max_shots: int = setting(16, "", "most shots M g_k may ask for at one viewpoint")
+    max_new: int = setting(12, "", "most new viewpoints g_k adds in one iteration")
 
     def __post_init__(self):
         if not (math.isfinite(self.q_tol) and self.q_tol > 0):
@@ -28,3 +40,160 @@ class LoopSettings:
             raise InputError(f"loop.w must be zero or positive (got {self.w!r})")
         if not (isinstance(self.max_iter, int) and 0 <= self.max_iter <= 100):
             raise InputError(f"loop.max_iter must be a whole number 0-100 (got {self.max_iter!r})")
+        if not (math.isfinite(self.sigma_target_mm) and self.sigma_target_mm > 0):
+            raise InputError("loop.sigma_target_mm must be a positive number of mm")
+        if not (isinstance(self.max_shots, int) and 1 <= self.max_shots <= 256):
+            raise InputError("loop.max_shots must be a whole number from 1 to 256")
+        if not (isinstance(self.max_new, int) and self.max_new >= 1):
+            raise InputError("loop.max_new must be a whole number of at least 1")
+
+
+@dataclasses.dataclass(frozen=True)
+class IterationRecord:
+    """One row of the paper's Table 1, with what Λ and g_k did (DESIGN.md report schema)."""
+
+    k: int
+    viewpoints: int
+    new_viewpoints: int
+    points: int
+    hole_area_mm2: float
+    u: float
+    v_mm: float
+    q: float
+    sigma_mm: float
+    time_s: float
+    coverage: float
+    defects: dict
+    timing_s: dict
+
+    def as_dict(self) -> dict:
+        out = dataclasses.asdict(self)
+        for key in ("hole_area_mm2", "u", "v_mm", "q", "sigma_mm", "time_s", "coverage"):
+            out[key] = round(out[key], 6)
+        out["Q"] = out.pop("q")  # the paper's symbol, as report.json names it
+        out["timing_s"] = {k: round(v, 4) for k, v in self.timing_s.items()}
+        return out
+
+
+class FeedbackLoop:
+    """The planning system of Fig 3 for one part: f0, then Γ, Λ and g_k until K closes.
+
+    Parameters
+    ----------
+    part : Part
+        M, placed in the cell.
+    world : World or None
+        The simulated truth Γ measures (None: the CAD surface with the nominal material).
+    values : dict
+        Settings by dotted name (defaults for the rest).
+    seed : int
+        Seed of the world's noise and pose error: the same seed gives the same run.
+    """
+
+    def __init__(self, part, world=None, values: dict | None = None, seed: int = 0):
+        from core import settings
+        from core.planning.coverage import surface
+        from core.planning.initial import initial_viewpoints
+        from core.scanner import build_world_scene
+
+        values = values or {}
+        self.tc = settings.build("tc", values)
+        self.sensor = settings.build("sensor", values)
+        self.material = settings.build("material", values)
+        self.plan = settings.build("plan", values)
+        self.settings = settings.build("loop", values)
+        world_settings = settings.build("world", values)
+        self.part = part
+        start = time.perf_counter()
+        # the world, for Γ only; everything else below is the planner's own knowledge
+        self._world = build_world_scene(part, world, world_settings, self.material)
+        self.surf = surface(part, self.plan.fixture_z(part), self.plan.coverage_spacing_mm, seed)
+        self.viewpoints, _ = initial_viewpoints(self.surf, self.tc, self.plan, self.sensor,
+                                                self.material)
+        if not self.viewpoints:
+            raise InputError(f"f0 found no viewpoint for {part.name} under these task "
+                             "constraints; check tc.fov_mm, tc.standoff_mm and plan.fixture")
+        self.measurable = self._measurable()
+        self._setup_s = time.perf_counter() - start
+        self.scans = []
+        self.records: list[IterationRecord] = []
+        self.evaluation = None
+        self.stop: dict | None = None
+        self._pending = list(self.viewpoints)
+        self._rng = np.random.default_rng(seed)
+        self._elapsed = self._setup_s
+        from core.evaluator import sample_graph
+        spacing = float(np.sqrt(self.surf.mesh.area / len(self.surf.points)))
+        self._graph = sample_graph(self.surf, 2.0 * spacing)
+
+    def _measurable(self) -> np.ndarray:
+        """Samples some admissible viewpoint could measure: V0's and the set-cover candidates'
+        predicted coverage together."""
+        from core.planning.coverage import measurable
+        from core.planning.setcover import candidates
+
+        seen = np.zeros(len(self.surf.points), bool)
+        for view in self.viewpoints + candidates(self.surf, self.tc, count=150):
+            seen |= measurable(self.surf, view, self.tc, self.sensor, self.material)
+        return seen
+
+    @property
+    def measurable_coverage(self) -> float:
+        """Share of the expected area that some admissible viewpoint could measure."""
+        expected = self.surf.expected
+        return float(self.surf.weight[self.measurable & expected].sum()
+                     / self.surf.weight[expected].sum())
+
+    def step(self) -> IterationRecord:
+        """One iteration: Γ for the pending viewpoints, Λ, the switch K, and g_k if open."""
+        from core.evaluator import evaluate
+        from core.planning.feedback import feedback_viewpoints
+        from core.scanner import measure
+
+        if self.stop is not None:
+            raise RuntimeError("the switch K is closed; the loop has stopped")
+        k = len(self.records)
+        t0 = time.perf_counter()
+        new = self._pending
+        for view, rng in zip(new, self._rng.spawn(len(new))):  # one Γ per viewpoint
+            self.scans.append(measure(self._world, view, self.tc, self.sensor, rng=rng))
+        t1 = time.perf_counter()
+        loop = self.settings
+        self.evaluation = evaluate(self.surf, self.measurable, self.scans, self.tc, self.sensor,
+                                   self.evaluation, w=loop.w,
+                                   sigma_target_mm=loop.sigma_target_mm, graph=self._graph)
+        t2 = time.perf_counter()
+        ev = self.evaluation
+        if ev.q < loop.q_tol:
+            self.stop = {"reason": "converged", "k": k}
+        elif k >= loop.max_iter:
+            self.stop = {"reason": "max_iterations", "k": k}
+        else:
+            self._pending = feedback_viewpoints(
+                self.surf, ev, self.viewpoints, k + 1, self.tc, self.sensor, self.material,
+                sigma_target_mm=loop.sigma_target_mm, max_shots=loop.max_shots,
+                max_new=loop.max_new)
+            self.viewpoints = self.viewpoints + self._pending
+            if not self._pending:
+                self.stop = {"reason": "no_new_viewpoints", "k": k}
+        t3 = time.perf_counter()
+        self._elapsed += t3 - t0
+        expected = self.surf.expected
+        record = IterationRecord(
+            k=k, viewpoints=len(self.viewpoints) - len(self._pending) * (self.stop is None),
+            new_viewpoints=len(new), points=ev.points, hole_area_mm2=ev.hole_area_mm2, u=ev.u,
+            v_mm=ev.v_mm, q=ev.q, sigma_mm=ev.sigma, time_s=self._elapsed,
+            coverage=float(self.surf.weight[ev.covered & expected].sum()
+                           / self.surf.weight[expected].sum()),
+            defects=ev.defect_counts(),
+            timing_s={"gamma": t1 - t0, "lambda": t2 - t1, "g": t3 - t2})
+        self.records.append(record)
+        return record
+
+    def run(self, progress=None) -> dict:
+        """Step until the switch K closes; ``progress(record)`` is called after each step."""
+        while self.stop is None:
+            record = self.step()
+            if progress:
+                progress(record)
+        return self.stop

@@ -128,3 +128,51 @@ def test_views_with_a_field_needing_thousands_of_views_says_how_to_fix_it():
     result = run("views", "pillar", "--set", "tc.fov_mm=5x4")
     assert result.returncode == 2 and "plan.max_viewpoints" in result.stderr
     assert len(result.stderr.strip().splitlines()) == 1
+
+
+def test_plan_writes_report_table1_and_viewpoints_and_repeats_with_a_seed(tmp_path):
+    reports = []
+    for k in range(2):
+        out = tmp_path / str(k)
+        result = run("plan", "two_tone_plate", "--resolution", "320x256", "--seed", "7",
+                     "--max-iter", "3", "--out", str(out))
+        assert result.returncode == 0, result.stderr
+        assert "k=0:" in result.stderr and "stop:" in result.stderr  # progress lines
+        reports.append(json.loads((out / "report.json").read_text()))
+    report = reports[0]
+    for key in ("part", "iterations", "stop", "coverage", "measurable_coverage", "viewpoints",
+                "error_map"):
+        assert key in report
+    first = report["iterations"][0]
+    for key in ("k", "viewpoints", "new_viewpoints", "points", "hole_area_mm2", "u", "v_mm",
+                "Q", "sigma_mm", "time_s", "defects"):
+        assert key in first
+    assert set(first["defects"]) >= {"shadow", "reflection", "inaccuracy"}
+    assert report["stop"]["reason"] in {"converged", "max_iterations", "no_new_viewpoints"}
+    assert report["stop"]["k"] <= 3 and len(report["iterations"]) == report["stop"]["k"] + 1
+    view = report["viewpoints"][0]
+    assert set(view) >= {"id", "k", "position_mm", "direction", "up", "standoff_mm", "shots",
+                         "cause", "reachable", "joints_deg", "reach_reason"}
+    table = (tmp_path / "0" / "table1.csv").read_text().splitlines()
+    assert table[0].startswith("k,sigma_mm,time_s,points,Q")
+    assert len(table) == len(report["iterations"]) + 1
+    rows = len((tmp_path / "0" / "viewpoints.csv").read_text().splitlines()) - 1
+    assert rows == len(report["viewpoints"])
+    strip = [{k: v for k, v in it.items() if k not in ("time_s", "timing_s")}
+             for it in report["iterations"]]
+    again = [{k: v for k, v in it.items() if k not in ("time_s", "timing_s")}
+             for it in reports[1]["iterations"]]
+    assert strip == again and report["viewpoints"] == reports[1]["viewpoints"]
+
+
+@pytest.mark.parametrize("args, message", [
+    (("pillar", "--max-iter", "-1"), "loop.max_iter"),
+    (("pillar", "--set", "loop.q_tol=0"), "loop.q_tol"),
+    (("pillar", "--set", "tc.theta1_deg=95"), "tc.theta1_deg"),
+    (("missing.stl",), "no such file"),
+])
+def test_plan_bad_input_exits_2_with_one_error_line(args, message):
+    result = run("plan", *args, "--quiet")
+    assert result.returncode == 2
+    lines = result.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("error: ") and message in lines[0]

@@ -77,7 +77,7 @@ def surface(part: Part, fixture_z: float | None, spacing_mm: float = 3.0, seed: 
                    fixture_z, scene)
 
 
-def _unoccluded(scene, points, targets) -> np.ndarray:
+def unoccluded(scene, points, targets) -> np.ndarray:
     """(n,) bool: nothing of M lies between each point (n, 3) and its target (n, 3)."""
     span = targets - points
     length = np.linalg.norm(span, axis=1, keepdims=True)
@@ -123,8 +123,8 @@ def measurable(surf: Surface, viewpoint: Viewpoint, tc: TaskConstraints,
     keep = index[facing & bright]
     seen = np.zeros(len(surf.points), bool)
     if len(keep):
-        both = (_unoccluded(surf.scene, surf.points[keep], np.broadcast_to(camera_at, (len(keep), 3)))
-                & _unoccluded(surf.scene, surf.points[keep],
+        both = (unoccluded(surf.scene, surf.points[keep], np.broadcast_to(camera_at, (len(keep), 3)))
+                & unoccluded(surf.scene, surf.points[keep],
                               np.broadcast_to(projector_at, (len(keep), 3))))
         seen[keep[both]] = True
     return seen

@@ -1,0 +1,287 @@
+"""Λ (Eqn 2.14, Fig 8): the viewpoint evaluator, judging the fused cloud Pc against M.
+
+From the scans so far and the planner's model of M (its area samples) it finds what is
+covered, the holes and their causes (the defect maps IS, IR and IA of Eqn 2.6-2.7), the hole
+fraction u_k, the measurement change v_k, the cost Q = |w·u_k + j·v_k| (Eqn 2.18) and the
+deviation σ of Table 1. It reads the scans' points and the sensor's own cause maps, never the
+world's truth.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import open3d as o3d
+import scipy.sparse
+import scipy.sparse.csgraph
+import scipy.spatial
+
+from core import sensor as instrument
+from core.constraints import TaskConstraints
+from core.planning.coverage import Surface, unoccluded
+from core.scanner import (BACKGROUND, GLARE, GRAZING, LOW_CONTRAST, OUT_OF_FOCUS, SHADOW,
+                          VALID, Scan)
+from core.sensor import SensorConfig
+from core.viewpoint import sensor_frame
+
+DEFECTS = ("shadow", "reflection", "inaccuracy", "uncovered")
+OFFSET_MM = 2.0  # farther from the CAD surface than any as-built deviation this tool expects
+# the sensor's cause of a lost pixel -> the defect class g_k answers it with
+DEFECT_OF_CAUSE = {SHADOW: "shadow", GRAZING: "shadow", GLARE: "reflection",
+                   LOW_CONTRAST: "inaccuracy", OUT_OF_FOCUS: "uncovered",
+                   BACKGROUND: "uncovered"}
+
+
+@dataclasses.dataclass(frozen=True)
+class Hole:
+    """A connected uncovered region of the measurable surface.
+
+    Attributes
+    ----------
+    samples : (m,) int
+        Its surface samples (indices into the planner's Surface).
+    boundary : (b,) int
+        Its samples next to covered ones: the defect map points of Eqn 2.6-2.7.
+    area_mm2 : float
+    cause : str
+        One of DEFECTS, from the cause maps of the scans that looked there ("uncovered" when
+        none had it in view).
+    """
+
+    samples: np.ndarray
+    boundary: np.ndarray
+    area_mm2: float
+    cause: str
+
+
+@dataclasses.dataclass(frozen=True)
+class Evaluation:
+    """What Λ reports for iteration k.
+
+    Attributes
+    ----------
+    covered : (n,) bool
+        Surface samples with valid points on them.
+    sigma_mm : (n,) float
+        Per sample, the σ of the fused surface there: the scans that measured it combined as
+        (Σ_scans 1/σ_scan²)^-1/2, σ_scan the RMS point σ of that scan in the sample's cell;
+        inf where uncovered.
+    height_mm : (n,) float
+        Per sample, the σ-weighted mean offset of its points along the normal (NaN uncovered).
+    change_mm : (n,) float
+        Per sample, how far the fused surface moved since the previous iteration (NaN where
+        it was not covered both times, or at k = 0).
+    holes : list of Hole
+    inaccurate : (n,) bool
+        The inaccuracy map IA: covered samples whose σ exceeds the accuracy target, or
+        whose fused surface moved by more than it since the previous iteration (the clouds
+        there disagree, as the paper's error evaluator compares them).
+    defect_points : dict of str -> (m, 3) float
+        IS ("shadow"), IR ("reflection"), IA ("inaccuracy") and "uncovered" points (mm).
+    u : float
+        Hole area over the measurable area (u_k).
+    v_mm : float
+        RMS change of the fused surface since the previous iteration (v_k); at k = 0, σ.
+    q : float
+        |w·u + j·v| (Eqn 2.18).
+    sigma : float
+        Table 1's σ: the RMS, over the covered area, of the fused surface's per-sample σ.
+    points : int
+        Points in Pc.
+    measurable_area_mm2, hole_area_mm2, covered_area_mm2 : float
+    """
+
+    covered: np.ndarray
+    sigma_mm: np.ndarray
+    height_mm: np.ndarray
+    change_mm: np.ndarray
+    holes: list
+    inaccurate: np.ndarray
+    defect_points: dict
+    u: float
+    v_mm: float
+    q: float
+    sigma: float
+    points: int
+    measurable_area_mm2: float
+    hole_area_mm2: float
+    covered_area_mm2: float
+
+    def defect_counts(self) -> dict[str, int]:
+        """Holes per defect class, and the inaccurate region as one entry."""
+        counts = {d: 0 for d in DEFECTS}
+        for hole in self.holes:
+            counts[hole.cause] += 1
+        counts["inaccuracy"] += int(self.inaccurate.any())
+        return counts
+
+
+def sample_graph(surf: Surface, radius_mm: float) -> scipy.sparse.csr_matrix:
+    """Adjacency of surface samples closer than ``radius_mm`` with normals on the same side.
+
+    Finer than face adjacency where CAD triangles are large, and the normal test keeps the
+    two sides of a thin wall apart.
+    """
+    pairs = scipy.spatial.cKDTree(surf.points).query_pairs(radius_mm, output_type="ndarray")
+    pairs = pairs[np.einsum("ij,ij->i", surf.normals[pairs[:, 0]], surf.normals[pairs[:, 1]]) > 0.5]
+    n = len(surf.points)
+    graph = scipy.sparse.coo_matrix((np.ones(len(pairs)), pairs.T), shape=(n, n))
+    return (graph + graph.T).tocsr()
+
+
+def fuse(surf: Surface, scans: list[Scan], radius_mm: float):
+    """Per sample: covered, fused σ and σ-weighted height of the points of all scans.
+
+    Each point is given to its nearest surface sample if that lies within ``radius_mm``, on
+    the same face: its offset along the sample's normal under ``OFFSET_MM`` and its own
+    normal (the sensor's estimate, where it has one) within 45° of the sample's. Points just
+    across an edge are so kept from bending the fused surface of the face next to it.
+    """
+    n = len(surf.points)
+    tree = scipy.spatial.cKDTree(surf.points)
+    inv_var = np.zeros(n)
+    weight_sum = np.zeros(n)
+    height_sum = np.zeros(n)
+    for s, scan in enumerate(scans):  # one vectorised pass per scan
+        if len(scan.points) == 0:
+            continue
+        distance, nearest = tree.query(scan.points, distance_upper_bound=radius_mm, workers=-1)
+        hit = np.flatnonzero(np.isfinite(distance))
+        cell = nearest[hit]
+        offset = np.einsum("ij,ij->i", scan.points[hit] - surf.points[cell], surf.normals[cell])
+        agree = np.einsum("ij,ij->i", np.nan_to_num(scan.normals[hit]), surf.normals[cell])
+        same_face = (np.abs(offset) < OFFSET_MM) & ((agree > 0.7) | np.isnan(
+            scan.normals[hit, 0]))
+        hit, cell, offset = hit[same_face], cell[same_face], offset[same_face]
+        sigma = scan.sigma_mm[hit].astype(float)
+        w = 1.0 / sigma ** 2
+        count = np.bincount(cell, minlength=n)
+        mean_w = np.bincount(cell, w, minlength=n) / np.maximum(count, 1)
+        inv_var += mean_w  # this scan's RMS point σ in the cell, combined harmonically
+        weight_sum += np.bincount(cell, w, minlength=n)
+        height_sum += np.bincount(cell, w * offset, minlength=n)
+    covered = inv_var > 0
+    with np.errstate(divide="ignore", invalid="ignore"):
+        sigma = np.where(covered, 1.0 / np.sqrt(inv_var), np.inf)
+        height = np.where(covered, height_sum / weight_sum, np.nan)
+    return covered, sigma, height
+
+
+def hole_causes(surf: Surface, samples: np.ndarray, scans: list[Scan], tc: TaskConstraints,
+                sensor: SensorConfig) -> np.ndarray:
+    """(m,) int: per hole sample, the sensor's most frequent verdict among scans that looked.
+
+    A scan looked at a sample when the sample falls in its image and no part of M stands
+    between (a ray test on M); its verdict is the cause map's code at that pixel. -1 where no
+    scan looked.
+    """
+    votes = np.zeros((len(samples), 7), int)
+    cam = instrument.camera(tc)
+    for scan in scans:  # one vectorised projection per scan
+        pose = sensor_frame(scan.viewpoint)
+        u, v, depth = instrument.project(surf.points[samples], pose, cam)
+        inside = (depth > 0) & (u >= 0) & (u < cam.width) & (v >= 0) & (v < cam.height)
+        index = np.flatnonzero(inside)
+        if len(index) == 0:
+            continue
+        seen = unoccluded(surf.scene, surf.points[samples[index]],
+                           np.broadcast_to(pose[:3, 3], (len(index), 3)))
+        index = index[seen]
+        code = scan.causes[v[index].astype(int), u[index].astype(int)]
+        np.add.at(votes, (index, code), 1)
+    votes[:, VALID] = 0  # a valid pixel there gave points elsewhere (an edge): not a cause
+    return np.where(votes.sum(axis=1) > 0, np.argmax(votes, axis=1), -1)
+
+
+def evaluate(surf: Surface, measurable: np.ndarray, scans: list[Scan], tc: TaskConstraints,
+             sensor: SensorConfig, previous: Evaluation | None = None, *, w: float = 1.0,
+             sigma_target_mm: float = 0.1, radius_mm: float | None = None,
+             graph: scipy.sparse.csr_matrix | None = None) -> Evaluation:
+    """Λ (Eqn 2.14): judge the fused cloud Pc of ``scans`` against M.
+
+    Parameters
+    ----------
+    surf : Surface
+        The planner's samples of M (mm, base frame).
+    measurable : (n,) bool
+        Samples some admissible viewpoint could measure (the planner's prediction).
+    scans : list of Scan
+        Γ's output for every viewpoint of V so far; points in the base frame (nominal poses).
+    tc : TaskConstraints
+    sensor : SensorConfig
+    previous : Evaluation, optional
+        Λ of iteration k − 1, for v_k.
+    w : float
+        The weight of u_k in Q (mm).
+    sigma_target_mm : float
+        Accuracy target: covered samples with a larger fused σ form the inaccuracy map IA.
+    radius_mm : float, optional
+        How far a point may lie from a sample to cover it; default 1.5 x the sample spacing.
+    graph : sparse matrix, optional
+        :func:`sample_graph`, if already built.
+
+    Returns
+    -------
+    Evaluation
+    """
+    spacing = float(np.sqrt(surf.mesh.area / len(surf.points)))
+    radius = radius_mm or 1.5 * spacing
+    graph = graph if graph is not None else sample_graph(surf, 2.0 * spacing)
+    covered, sigma, height = fuse(surf, scans, radius)
+    wanted = measurable & surf.expected
+    missing = wanted & ~covered
+
+    # holes: connected uncovered measurable samples, each with its cause and boundary
+    holes = []
+    index = np.flatnonzero(missing)
+    if len(index):
+        sub = graph[index][:, index]
+        _, label = scipy.sparse.csgraph.connected_components(sub, directed=False)
+        causes = hole_causes(surf, index, scans, tc, sensor)
+        near_covered = np.asarray(graph[index][:, np.flatnonzero(covered)].sum(axis=1)).ravel() > 0
+        order = np.argsort(label, kind="stable")
+        for group in np.split(order, np.flatnonzero(np.diff(label[order])) + 1):
+            voted = causes[group][causes[group] >= 0]
+            cause = (DEFECT_OF_CAUSE[int(np.bincount(voted).argmax())] if len(voted)
+                     else "uncovered")
+            holes.append(Hole(index[group], index[group][near_covered[group]],
+                              float(surf.weight[index[group]].sum()), cause))
+
+    change = np.full(len(covered), np.nan)
+    if previous is not None:
+        both = covered & previous.covered
+        change[both] = height[both] - previous.height_mm[both]
+    with np.errstate(invalid="ignore"):
+        unsettled = np.abs(change) > sigma_target_mm
+    inaccurate = covered & wanted & ((sigma > sigma_target_mm) | unsettled)
+    defect_points = {d: np.zeros((0, 3)) for d in DEFECTS}
+    for d in ("shadow", "reflection", "uncovered"):
+        chosen = [h.boundary if len(h.boundary) else h.samples for h in holes if h.cause == d]
+        if chosen:
+            defect_points[d] = surf.points[np.concatenate(chosen)]
+    inaccurate_holes = [h.samples for h in holes if h.cause == "inaccuracy"]
+    defect_points["inaccuracy"] = surf.points[np.concatenate(
+        [np.flatnonzero(inaccurate)] + inaccurate_holes)]
+
+    measurable_area = float(surf.weight[wanted].sum())
+    hole_area = float(surf.weight[missing].sum())
+    covered_area = surf.weight[covered & surf.expected]
+    sig = sigma[covered & surf.expected]
+    table_sigma = float(np.sqrt((covered_area * sig ** 2).sum() / covered_area.sum())) \
+        if covered_area.sum() > 0 else float("inf")
+    u = hole_area / measurable_area if measurable_area > 0 else 0.0
+    both = np.isfinite(change) & surf.expected
+    v = (float(np.sqrt((surf.weight[both] * change[both] ** 2).sum() / surf.weight[both].sum()))
+         if both.any() else table_sigma)  # at k = 0 nothing to compare: the noise level
+    return Evaluation(covered, sigma, height, change, holes, inaccurate, defect_points, u, v,
+                      float(abs(complex(w * u, v))), table_sigma,
+                      int(sum(len(s.points) for s in scans)), measurable_area, hole_area,
+                      float(covered_area.sum()))
+
+
+def point_cloud(scans: list[Scan], voxel_mm: float | None = None) -> o3d.geometry.PointCloud:
+    """Pc (Eqn 2.13) as one Open3D cloud, optionally thinned on a voxel grid (mm)."""
+    cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(
+        np.concatenate([s.points for s in scans]) if scans else np.zeros((0, 3))))
+    return cloud.voxel_down_sample(voxel_mm) if voxel_mm else cloud

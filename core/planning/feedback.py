@@ -1,0 +1,196 @@
+"""g_k (Eqn 2.10, Fig 5): the feedback planner, defect map I ↦ new viewpoints V_k.
+
+Defect points are clustered (Open3D DBSCAN); each cluster gets a small bounding box, the
+mean CAD normal of its region and candidate viewpoints chosen by the defect's cause, each
+tested by the planner's own prediction on M (ray casting), keeping the one predicted to
+measure most of the cluster:
+
+- shadow: the straight view turned about its axis (the projector to another side) and
+  tilted away from the occluder;
+- reflection: views tilted until the camera ray leaves the nominal Phong lobe of the
+  projector's mirror direction;
+- inaccuracy: closer, within the focus limits, with more shots, M = ceil((σ/σ_target)²);
+- uncovered: an f0-style view of the cluster's region.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+import open3d as o3d
+
+from core import sensor as instrument
+from core.constraints import TaskConstraints
+from core.evaluator import Evaluation
+from core.planning.coverage import Surface, measurable
+from core.planning.initial import rotate
+from core.reflectance import PhongMaterial, reflect
+from core.sensor import SensorConfig
+from core.viewpoint import Viewpoint, looking_at, sensor_frame
+
+TURNS_DEG = (0.0, 90.0, 180.0, 270.0)
+TILTS_DEG = (0.0, 15.0, 30.0, 45.0)
+SAME_POSITION_MM, SAME_DIRECTION_DEG = 20.0, 5.0
+
+
+@dataclasses.dataclass(frozen=True)
+class Cluster:
+    """A cluster of defect samples: its samples, centre, mean CAD normal and cause."""
+
+    samples: np.ndarray
+    centre: np.ndarray
+    normal: np.ndarray
+    cause: str
+
+
+def clusters(surf: Surface, samples: np.ndarray, cause: str, eps_mm: float,
+             min_points: int = 4) -> list[Cluster]:
+    """DBSCAN (Open3D) over defect samples after voxel thinning; noise points are dropped."""
+    if len(samples) < min_points:
+        return []
+    cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(surf.points[samples]))
+    # DBSCAN's memory grows with density: thin on a grid of half the radius first
+    thin, _, kept = cloud.voxel_down_sample_and_trace(eps_mm / 2, cloud.get_min_bound() - 1,
+                                                     cloud.get_max_bound() + 1)
+    representative = np.array([k[0] for k in kept])  # one original sample per voxel
+    labels = np.asarray(thin.cluster_dbscan(eps=eps_mm, min_points=min_points))
+    out = []
+    for label in np.unique(labels[labels >= 0]):  # one pass per cluster, few of them
+        members = samples[representative[labels == label]]
+        normal = (surf.normals[members] * surf.weight[members, None]).sum(axis=0)
+        if np.linalg.norm(normal) < 1e-9:
+            continue
+        out.append(Cluster(members, surf.points[members].mean(axis=0),
+                           normal / np.linalg.norm(normal), cause))
+    return out
+
+
+def around(base: Viewpoint, target, turns=TURNS_DEG, tilts=TILTS_DEG) -> list[Viewpoint]:
+    """Views of ``target`` from ``base``'s distance: turned about the axis, and tilted."""
+    out = []
+    for turn in turns:
+        up = rotate(base.up, base.direction, turn)
+        right = np.cross(base.direction, up)
+        for tilt in tilts:
+            for axis in ((right, up) if tilt else (right,)):
+                for sign in ((1.0, -1.0) if tilt else (1.0,)):
+                    d = rotate(base.direction, axis, sign * tilt)
+                    u = rotate(up, axis, sign * tilt)
+                    out.append(dataclasses.replace(base, position=target - base.standoff_mm * d,
+                                                   direction=d, up=u))
+    return out
+
+
+def lobe_half_angle_deg(material: PhongMaterial, sensor: SensorConfig) -> float:
+    """Angle between camera ray and mirror direction past which the nominal lobe no longer
+    saturates: Ks·(n+2)/2·cosⁿ(α)·projector level < full scale (Eqn 2.11)."""
+    peak = material.ks * (material.n + 2) / 2 * sensor.projector_dn * sensor.exposure
+    if peak <= sensor.full_scale_dn / 2:
+        return 10.0  # even the nominal mirror direction does not saturate: keep a margin
+    return math.degrees(math.acos((sensor.full_scale_dn / 2 / peak) ** (1 / material.n)))
+
+
+def mirror_angle_deg(surf: Surface, samples, view: Viewpoint, tc, sensor) -> np.ndarray:
+    """(m,) float: angle between each sample's ray to the camera and the projector's mirror
+    direction there (deg); small means glare."""
+    pose = sensor_frame(view)
+    proj = instrument.projector(tc, sensor)
+    p, n = surf.points[samples], surf.normals[samples]
+    to_proj = pose[:3, :3] @ proj.centre + pose[:3, 3] - p
+    to_proj /= np.linalg.norm(to_proj, axis=1, keepdims=True)
+    to_cam = pose[:3, 3] - p
+    to_cam /= np.linalg.norm(to_cam, axis=1, keepdims=True)
+    cosine = np.einsum("ij,ij->i", reflect(to_proj, n), to_cam)
+    return np.degrees(np.arccos(np.clip(cosine, -1, 1)))
+
+
+def repeats(view: Viewpoint, existing: list[Viewpoint]) -> bool:
+    """Whether ``view`` is within tolerance of a viewpoint already in V (same shots)."""
+    for other in existing:
+        if (np.linalg.norm(view.position - other.position) < SAME_POSITION_MM
+                and view.direction @ other.direction > math.cos(math.radians(SAME_DIRECTION_DEG))
+                and view.shots <= other.shots):
+            return True
+    return False
+
+
+def feedback_viewpoints(surf: Surface, evaluation: Evaluation, existing: list[Viewpoint], k: int,
+                        tc: TaskConstraints, sensor: SensorConfig, material: PhongMaterial, *,
+                        sigma_target_mm: float = 0.1, max_shots: int = 16,
+                        max_new: int = 12) -> list[Viewpoint]:
+    """g_k (Eqn 2.10): new viewpoints V_k from Λ's defect maps.
+
+    Parameters
+    ----------
+    surf : Surface
+    evaluation : Evaluation
+        Λ of iteration k − 1: holes by cause and the inaccuracy map.
+    existing : list of Viewpoint
+        V so far; no candidate within tolerance of one of these is returned.
+    k : int
+        The iteration the new viewpoints belong to.
+    tc, sensor, material
+        What the planner knows: task constraints, instrument, nominal material.
+    sigma_target_mm, max_shots : float, int
+        Accuracy target and the cap on shots per viewpoint.
+    max_new : int
+        At most this many new viewpoints, the clusters with most area first.
+
+    Returns
+    -------
+    list of Viewpoint
+        With ``k`` and ``cause`` set and ids following the existing ones.
+    """
+    spacing = float(np.sqrt(surf.mesh.area / len(surf.points)))
+    eps = 4.0 * spacing
+    groups = []
+    for cause in ("shadow", "reflection", "uncovered", "inaccuracy"):
+        samples = [h.samples for h in evaluation.holes if h.cause == cause]
+        if cause == "inaccuracy":
+            samples.append(np.flatnonzero(evaluation.inaccurate))
+        if samples:
+            groups += clusters(surf, np.concatenate(samples), cause, eps)
+    groups.sort(key=lambda c: -float(surf.weight[c.samples].sum()))
+    near, far = tc.focus_limits_mm
+    lobe = lobe_half_angle_deg(material, sensor)
+    new: list[Viewpoint] = []
+    for cluster in groups:  # a handful of clusters, each with a few dozen candidates
+        if len(new) >= max_new:
+            break
+        base = looking_at(cluster.centre, -cluster.normal, tc.standoff_mm, up=(1.0, 0, 0),
+                          k=k, cause=cluster.cause)
+        if cluster.cause == "inaccuracy":
+            sigma = evaluation.sigma_mm[cluster.samples]
+            sigma = float(np.median(sigma[np.isfinite(sigma)])) if np.isfinite(sigma).any() \
+                else 2 * sigma_target_mm
+            distance = near + 0.25 * (tc.standoff_mm - near)  # σ grows about as depth²
+            sigma *= (distance / tc.standoff_mm) ** 2
+            shots = int(min(max_shots, max(1, math.ceil((sigma / sigma_target_mm) ** 2))))
+            candidates = around(dataclasses.replace(
+                base, position=cluster.centre + distance * cluster.normal, standoff_mm=distance,
+                shots=shots), cluster.centre, tilts=(0.0, 15.0))
+        else:
+            candidates = around(base, cluster.centre)
+        if surf.fixture_z is not None:
+            candidates = [c for c in candidates if c.position[2] >= surf.fixture_z]
+        fresh = [c for c in candidates if not repeats(c, existing + new)]
+        if not fresh and cluster.cause == "inaccuracy":
+            # the poses are taken: ask them for twice the shots instead, up to the cap
+            most = max(v.shots for v in existing + new)
+            fresh = [dataclasses.replace(c, shots=min(max_shots, 2 * most)) for c in candidates]
+            fresh = [c for c in fresh if not repeats(c, existing + new)]
+        candidates = fresh
+        if cluster.cause == "reflection":
+            clear = [c for c in candidates if np.median(mirror_angle_deg(
+                surf, cluster.samples, c, tc, sensor)) > lobe]
+            candidates = clear or candidates
+        scored = [(measurable(surf, c, tc, sensor, material)[cluster.samples].mean(), i)
+                  for i, c in enumerate(candidates)]
+        if not scored:
+            continue
+        share, best = max(scored)
+        if share > 0:
+            new.append(dataclasses.replace(candidates[best], id=len(existing) + len(new)))
+    return new
