@@ -130,37 +130,51 @@ def sample_graph(surf: Surface, radius_mm: float) -> scipy.sparse.csr_matrix:
     return (graph + graph.T).tocsr()
 
 
-def fuse(surf: Surface, scans: list[Scan], radius_mm: float):
-    """Per sample: covered, fused σ and σ-weighted height of the points of all scans.
+def contribution(surf: Surface, scan: Scan, radius_mm: float, tree=None) -> np.ndarray:
+    """(3, n) float: one scan's share of the fused surface per sample.
 
-    Each point is given to its nearest surface sample if that lies within ``radius_mm``, on
-    the same face: its offset along the sample's normal under ``OFFSET_MM`` and its own
-    normal (the sensor's estimate, where it has one) within 45° of the sample's. Points just
-    across an edge are so kept from bending the fused surface of the face next to it.
+    Rows: Σ over the scan's points in the cell of 1/σ² divided by their count (the scan's
+    mean inverse variance there), Σ 1/σ², and Σ offset/σ² (offset along the sample's normal).
+    Each point goes to its nearest surface sample if that lies within ``radius_mm``, on the
+    same face: its offset along the sample's normal under ``OFFSET_MM`` and its own normal
+    (the sensor's estimate, where it has one) within 45° of the sample's. Points just across
+    an edge are so kept from bending the fused surface of the face next to it.
     """
     n = len(surf.points)
-    tree = scipy.spatial.cKDTree(surf.points)
-    inv_var = np.zeros(n)
-    weight_sum = np.zeros(n)
-    height_sum = np.zeros(n)
-    for s, scan in enumerate(scans):  # one vectorised pass per scan
-        if len(scan.points) == 0:
-            continue
-        distance, nearest = tree.query(scan.points, distance_upper_bound=radius_mm, workers=-1)
-        hit = np.flatnonzero(np.isfinite(distance))
-        cell = nearest[hit]
-        offset = np.einsum("ij,ij->i", scan.points[hit] - surf.points[cell], surf.normals[cell])
-        agree = np.einsum("ij,ij->i", np.nan_to_num(scan.normals[hit]), surf.normals[cell])
-        same_face = (np.abs(offset) < OFFSET_MM) & ((agree > 0.7) | np.isnan(
-            scan.normals[hit, 0]))
-        hit, cell, offset = hit[same_face], cell[same_face], offset[same_face]
-        sigma = scan.sigma_mm[hit].astype(float)
-        w = 1.0 / sigma ** 2
-        count = np.bincount(cell, minlength=n)
-        mean_w = np.bincount(cell, w, minlength=n) / np.maximum(count, 1)
-        inv_var += mean_w  # this scan's RMS point σ in the cell, combined harmonically
-        weight_sum += np.bincount(cell, w, minlength=n)
-        height_sum += np.bincount(cell, w * offset, minlength=n)
+    out = np.zeros((3, n))
+    if len(scan.points) == 0:
+        return out
+    tree = tree or scipy.spatial.cKDTree(surf.points)
+    distance, nearest = tree.query(scan.points, distance_upper_bound=radius_mm, workers=-1)
+    hit = np.flatnonzero(np.isfinite(distance))
+    cell = nearest[hit]
+    offset = np.einsum("ij,ij->i", scan.points[hit] - surf.points[cell], surf.normals[cell])
+    agree = np.einsum("ij,ij->i", np.nan_to_num(scan.normals[hit]), surf.normals[cell])
+    same_face = (np.abs(offset) < OFFSET_MM) & ((agree > 0.7) | np.isnan(scan.normals[hit, 0]))
+    hit, cell, offset = hit[same_face], cell[same_face], offset[same_face]
+    w = 1.0 / scan.sigma_mm[hit].astype(float) ** 2
+    count = np.bincount(cell, minlength=n)
+    out[1] = np.bincount(cell, w, minlength=n)
+    out[0] = out[1] / np.maximum(count, 1)
+    out[2] = np.bincount(cell, w * offset, minlength=n)
+    return out
+
+
+def fuse(surf: Surface, scans: list[Scan], radius_mm: float, cache: dict | None = None):
+    """Per sample: covered, fused σ and σ-weighted height of the points of all scans.
+
+    A scan's :func:`contribution` is kept in ``cache`` (by the scan's identity), so each scan
+    is matched to the samples once however many iterations follow.
+    """
+    cache = {} if cache is None else cache
+    tree = None
+    total = np.zeros((3, len(surf.points)))
+    for scan in scans:  # one vectorised pass per scan not seen before
+        if id(scan) not in cache:
+            tree = tree or scipy.spatial.cKDTree(surf.points)
+            cache[id(scan)] = (scan, contribution(surf, scan, radius_mm, tree))
+        total += cache[id(scan)][1]
+    inv_var, weight_sum, height_sum = total
     covered = inv_var > 0
     with np.errstate(divide="ignore", invalid="ignore"):
         sigma = np.where(covered, 1.0 / np.sqrt(inv_var), np.inf)
@@ -197,7 +211,8 @@ def hole_causes(surf: Surface, samples: np.ndarray, scans: list[Scan], tc: TaskC
 def evaluate(surf: Surface, measurable: np.ndarray, scans: list[Scan], tc: TaskConstraints,
              sensor: SensorConfig, previous: Evaluation | None = None, *, w: float = 1.0,
              sigma_target_mm: float = 0.1, radius_mm: float | None = None,
-             graph: scipy.sparse.csr_matrix | None = None) -> Evaluation:
+             graph: scipy.sparse.csr_matrix | None = None, cache: dict | None = None
+             ) -> Evaluation:
     """Λ (Eqn 2.14): judge the fused cloud Pc of ``scans`` against M.
 
     Parameters
@@ -220,6 +235,8 @@ def evaluate(surf: Surface, measurable: np.ndarray, scans: list[Scan], tc: TaskC
         How far a point may lie from a sample to cover it; default 1.5 x the sample spacing.
     graph : sparse matrix, optional
         :func:`sample_graph`, if already built.
+    cache : dict, optional
+        Kept between calls, it spares matching a scan's points to the samples again.
 
     Returns
     -------
@@ -228,7 +245,7 @@ def evaluate(surf: Surface, measurable: np.ndarray, scans: list[Scan], tc: TaskC
     spacing = float(np.sqrt(surf.mesh.area / len(surf.points)))
     radius = radius_mm or 1.5 * spacing
     graph = graph if graph is not None else sample_graph(surf, 2.0 * spacing)
-    covered, sigma, height = fuse(surf, scans, radius)
+    covered, sigma, height = fuse(surf, scans, radius, cache)
     wanted = measurable & surf.expected
     missing = wanted & ~covered
 

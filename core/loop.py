@@ -125,6 +125,7 @@ class FeedbackLoop:
         from core.evaluator import sample_graph
         spacing = float(np.sqrt(self.surf.mesh.area / len(self.surf.points)))
         self._graph = sample_graph(self.surf, 2.0 * spacing)
+        self._fused: dict = {}  # each scan's share of the fused surface, computed once
 
     def _measurable(self) -> np.ndarray:
         """Samples some admissible viewpoint could measure: V0's and the set-cover candidates'
@@ -161,7 +162,8 @@ class FeedbackLoop:
         loop = self.settings
         self.evaluation = evaluate(self.surf, self.measurable, self.scans, self.tc, self.sensor,
                                    self.evaluation, w=loop.w,
-                                   sigma_target_mm=loop.sigma_target_mm, graph=self._graph)
+                                   sigma_target_mm=loop.sigma_target_mm, graph=self._graph,
+                                   cache=self._fused)
         t2 = time.perf_counter()
         ev = self.evaluation
         if ev.q < loop.q_tol:
