@@ -3,4 +3,5 @@
 import streamlit as st
 
 st.set_page_config(page_title="Feedback sensor planning", layout="wide")
-st.navigation([st.Page("pages/part.py", title="Part", default=True)]).run()
+st.navigation([st.Page("pages/part.py", title="Part", default=True),
+               st.Page("pages/plan.py", title="Feedback loop")]).run()

@@ -27,7 +27,7 @@ try:
     if source == "Sample part":
         name = st.sidebar.selectbox("Sample", sample_names(), key="sample")
         part, world = cached_sample(name)
-        st.session_state["part"] = part
+        st.session_state["part"], st.session_state["world"] = part, world
     else:
         upload = st.sidebar.file_uploader("CAD mesh", type=sorted(f[1:] for f in FORMATS))
         unit = st.sidebar.selectbox("File unit", ["from file", "mm", "m", "in"], key="unit")
@@ -35,7 +35,7 @@ try:
             with st.spinner(f"Loading and repairing {upload.name}..."):
                 part = cached_upload(upload.getvalue(), upload.name,
                                      None if unit == "from file" else unit)
-            st.session_state["part"] = part
+            st.session_state["part"], st.session_state["world"] = part, None
 except InputError as exc:
     st.error(str(exc))
 

@@ -81,6 +81,7 @@ def browser_page(width: int = 1400, height: int = 1000):
 
 def wait_until_idle(page, timeout_ms: int = 90_000) -> None:
     """Wait until the Streamlit script has finished running and the page has settled."""
+    page.wait_for_timeout(800)  # a click's rerun starts a moment after the click
     page.wait_for_selector("[data-testid='stApp'][data-test-script-state='notRunning']",
                            timeout=timeout_ms)
     page.wait_for_timeout(1500)  # plotly draws its WebGL canvas after the script ends

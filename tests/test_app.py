@@ -60,3 +60,35 @@ def test_focus_limits_follow_the_f_number(app):
     # A = 12.5/16 = 0.78125 mm: D1 = 5859.375/(9.765625 + 3.11375) = 454.9,
     # D2 = 5859.375/(9.765625 - 3.11375) = 880.9
     assert "D1 = **455 mm**" in text and "D2 = **881 mm**" in text
+
+
+def test_plan_page_plans_v0_steps_and_runs_to_the_switch():
+    at = AppTest.from_file(APP, default_timeout=300)
+    at.run()
+    at.switch_page("pages/plan.py").run()
+    assert any("Plan V0" in i.value for i in at.info)
+    at.selectbox(key="plan_resolution").select("320x256")
+    at.button(key="start").click().run()
+    assert not at.exception and not at.error
+    views = int({m.label: m.value for m in at.metric}["Viewpoints V"])
+    assert views >= 3  # V0 of the pillar
+    at.button(key="step").click().run()
+    assert len(at.dataframe) == 1 and len(at.dataframe[0].value) == 1  # Table 1, k = 0
+    (figure_3d, convergence) = plotly_figures(at)
+    names = {t.get("name") for t in figure_3d["data"]}
+    assert "M" in names and "V: initial" in names
+    assert any(t.get("name") == "Q" for t in convergence["data"])
+    at.button(key="run").click().run()
+    assert any("Switch K closed" in s.value for s in at.success)
+    q = at.dataframe[0].value["Q"].to_numpy()
+    assert q[-1] < q[0]
+
+
+def test_plan_page_bad_setting_shows_the_error_and_keeps_the_page():
+    at = AppTest.from_file(APP, default_timeout=120)
+    at.run()
+    at.switch_page("pages/plan.py").run()
+    at.number_input(key="plan_q_tol").set_value(0.0)
+    at.button(key="start").click().run()
+    assert not at.exception
+    assert any("loop.q_tol" in e.value for e in at.error)

@@ -28,3 +28,19 @@ def test_part_page_draws_the_part_in_3d(page):
 def test_part_page_lists_the_repairs(page):
     assert page.get_by_text("duplicate vertices merged").first.is_visible()
     assert page.get_by_text("Focus limits f_d").is_visible()
+
+
+def test_plan_page_draws_viewpoints_and_convergence_after_a_step(page):
+    page.get_by_role("link", name="Feedback loop").click()
+    wait_until_idle(page)
+    page.get_by_role("button", name="Plan V0 (f0)").click()
+    wait_until_idle(page)
+    page.get_by_role("button", name="Step one iteration").click()
+    page.wait_for_selector("[data-testid='stDataFrame']", timeout=120_000)
+    wait_until_idle(page)
+    page.screenshot(path=str(SHOTS / "plan.png"), full_page=True)
+    assert page.locator("[data-testid='stException']").count() == 0
+    canvas = page.locator(".js-plotly-plot .gl-container canvas").first
+    canvas.wait_for(timeout=30_000)
+    assert image_spread(canvas.screenshot(path=str(SHOTS / "plan_3d.png"))) > 5.0
+    assert page.locator("[data-testid='stDataFrame']").count() == 1
