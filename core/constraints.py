@@ -7,12 +7,10 @@ defaults"): a 1.3 Mpx camera with a 12.5 mm lens at f/8, 600 mm standoff, 320 x 
 from __future__ import annotations
 
 import dataclasses
-import math
 
 import numpy as np
 
-from core.errors import InputError
-from core.settings import setting
+from core.settings import need, need_finite, setting
 
 MIN_RESOLUTION_PX = 32
 
@@ -75,15 +73,7 @@ class TaskConstraints:
         0.0, "mm", "distance the lens is focused at; 0 focuses at the standoff")
 
     def __post_init__(self):
-        def need(ok, message):
-            if not ok:
-                raise InputError(message)
-
-        for f in dataclasses.fields(self):
-            value = getattr(self, f.name)
-            for v in value if isinstance(value, tuple) else (value,):
-                need(isinstance(v, (int, float)) and math.isfinite(v),
-                     f"tc.{f.name} must be a finite number (got {value!r})")
+        need_finite(self, "tc")
         # store floats as floats and pixels as ints whatever the caller passed
         object.__setattr__(self, "fov_mm", tuple(float(v) for v in self.fov_mm))
         need(all(float(v).is_integer() for v in self.resolution_px),

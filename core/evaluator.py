@@ -65,13 +65,13 @@ class Evaluation:
         Surface samples with valid points on them.
     sigma_mm : (n,) float
         Per sample, the σ of the fused surface there: the scans that measured it combined as
-        (Σ_scans 1/σ_scan²)^-1/2, σ_scan the RMS point σ of that scan in the sample's cell;
-        inf where uncovered.
+        (Σ_scans 1/σ_scan²)^-1/2, σ_scan = (mean of 1/σ² over that scan's points in the
+        sample's cell)^-1/2, a typical point σ that good points dominate; inf where uncovered.
     height_mm : (n,) float
         Per sample, the σ-weighted mean offset of its points along the normal (NaN uncovered).
     change_mm : (n,) float
-        Per sample, how far the fused surface moved since the previous iteration (NaN where
-        it was not covered both times, or at k = 0).
+        Per sample, how far the fused surface moved since the previous iteration where new
+        points fell on it (NaN where it was not re-measured, and at k = 0).
     holes : list of Hole
     inaccurate : (n,) bool
         The inaccuracy map IA: covered samples whose σ exceeds the accuracy target, or
@@ -82,7 +82,8 @@ class Evaluation:
     u : float
         Hole area over the measurable area (u_k).
     v_mm : float
-        RMS change of the fused surface since the previous iteration (v_k); at k = 0, σ.
+        v_k: the RMS change of the fused surface since the previous iteration, over the area
+        the new scans re-measured (0 if they re-measured none); at k = 0, σ.
     q : float
         |w·u + j·v| (Eqn 2.18).
     sigma : float
@@ -254,21 +255,24 @@ def evaluate(surf: Surface, measurable: np.ndarray, scans: list[Scan], tc: TaskC
     index = np.flatnonzero(missing)
     if len(index):
         sub = graph[index][:, index]
-        _, label = scipy.sparse.csgraph.connected_components(sub, directed=False)
+        count, label = scipy.sparse.csgraph.connected_components(sub, directed=False)
         causes = hole_causes(surf, index, scans, tc, sensor)
         near_covered = np.asarray(graph[index][:, np.flatnonzero(covered)].sum(axis=1)).ravel() > 0
+        area = np.bincount(label, surf.weight[index], minlength=count)
+        votes = np.zeros((count, 7), int)
+        looked = causes >= 0
+        np.add.at(votes, (label[looked], causes[looked]), 1)
+        defect_of = np.array([DEFECT_OF_CAUSE.get(c, "uncovered") for c in range(7)])
+        cause = np.where(votes.sum(axis=1) > 0, defect_of[votes.argmax(axis=1)], "uncovered")
         order = np.argsort(label, kind="stable")
-        for group in np.split(order, np.flatnonzero(np.diff(label[order])) + 1):
-            voted = causes[group][causes[group] >= 0]
-            cause = (DEFECT_OF_CAUSE[int(np.bincount(voted).argmax())] if len(voted)
-                     else "uncovered")
-            holes.append(Hole(index[group], index[group][near_covered[group]],
-                              float(surf.weight[index[group]].sum()), cause))
-
+        groups = np.split(order, np.flatnonzero(np.diff(label[order])) + 1)
+        holes = [Hole(index[g], index[g][near_covered[g]], float(area[h]), str(cause[h]))
+                 for h, g in enumerate(groups)]  # one small record per hole
     change = np.full(len(covered), np.nan)
     if previous is not None:
-        both = covered & previous.covered
-        change[both] = height[both] - previous.height_mm[both]
+        # re-measured: covered before, and new points since (they always lower its σ)
+        again = covered & previous.covered & (sigma < previous.sigma_mm * (1 - 1e-9))
+        change[again] = height[again] - previous.height_mm[again]
     with np.errstate(invalid="ignore"):
         unsettled = np.abs(change) > sigma_target_mm
     inaccurate = covered & wanted & ((sigma > sigma_target_mm) | unsettled)
@@ -288,9 +292,14 @@ def evaluate(surf: Surface, measurable: np.ndarray, scans: list[Scan], tc: TaskC
     table_sigma = float(np.sqrt((covered_area * sig ** 2).sum() / covered_area.sum())) \
         if covered_area.sum() > 0 else float("inf")
     u = hole_area / measurable_area if measurable_area > 0 else 0.0
-    both = np.isfinite(change) & surf.expected
-    v = (float(np.sqrt((surf.weight[both] * change[both] ** 2).sum() / surf.weight[both].sum()))
-         if both.any() else table_sigma)  # at k = 0 nothing to compare: the noise level
+    again = np.isfinite(change) & surf.expected
+    if previous is None:
+        v = table_sigma  # nothing to compare yet: the noise level
+    elif again.any():
+        v = float(np.sqrt((surf.weight[again] * change[again] ** 2).sum()
+                          / surf.weight[again].sum()))
+    else:
+        v = 0.0
     return Evaluation(covered, sigma, height, change, holes, inaccurate, defect_points, u, v,
                       float(abs(complex(w * u, v))), table_sigma,
                       int(sum(len(s.points) for s in scans)), measurable_area, hole_area,

@@ -104,7 +104,8 @@ class Scan:
     modulation_dn : (n,) float
         Fringe modulation B of the finest level at each point (DN).
     normals : (n, 3) float
-        Surface normals the sensor estimates from its depth map (unit, toward the camera).
+        Surface normals the sensor estimates from its depth map (unit, toward the camera);
+        NaN rows where its neighbourhood is too sparse to tell.
     pixels : (n,) int
         Row-major pixel index of each point.
     causes : (h, w) uint8
@@ -414,8 +415,9 @@ def _expose(ambient, full_white, amplitude, phases, sensor: SensorConfig, shots,
 
 def _frame(clean, sensor: SensorConfig, rng) -> np.ndarray:
     """One camera frame: ``clean`` (n,) DN plus noise, clipped to [0, full scale], rounded."""
-    noisy = clean + instrument.intensity_sigma_dn(clean, sensor) * rng.standard_normal(
-        clean.shape, dtype=np.float32)
+    # the rounding below adds the quantisation noise itself
+    noisy = clean + instrument.intensity_sigma_dn(clean, sensor, quantised=False) * \
+        rng.standard_normal(clean.shape, dtype=np.float32)
     return np.rint(np.clip(noisy, 0.0, sensor.full_scale_dn))
 
 
@@ -480,7 +482,9 @@ def _display_images(light: _Light, sensor: SensorConfig, rng, shape):
     offset = light.ambient + light.full_white / 2
     fine = _frame(offset + light.amplitude[-1] * np.cos(light.phases[-1]), sensor, rng)
     white = _frame(light.ambient + light.full_white, sensor, rng)
-    return _to_image(fine, light.pixels, shape), _to_image(white, light.pixels, shape)
+    scale = 255.0 / sensor.full_scale_dn  # 8-bit pictures whatever the camera's depth
+    return (_to_image(fine * scale, light.pixels, shape),
+            _to_image(white * scale, light.pixels, shape))
 
 
 def _to_image(values, pixels, shape) -> np.ndarray:
@@ -561,7 +565,8 @@ def _grazing(depth, pixels, shape, cam, proj, tc: TaskConstraints, stride: int =
     to_camera = -ray
     normal *= np.where(np.einsum("ij,ij->i", normal, to_camera) < 0, -1, 1).astype(
         np.float32)[:, None]
-    to_proj, _ = _unit(proj.centre.astype(np.float32) - ray * zz[:, None])
+    point = ray * (zz / ray[:, 2])[:, None]  # zz is depth along the axis, not range
+    to_proj, _ = _unit(proj.centre.astype(np.float32) - point)
     cos2, cos1 = np.cos(np.radians([tc.theta2_deg, tc.theta1_deg]))
     grazing = ok & ((np.einsum("ij,ij->i", normal, to_camera) < cos2)
                     | (np.einsum("ij,ij->i", normal, to_proj) < cos1))

@@ -19,8 +19,7 @@ import scipy.special
 from core.reflectance import phong
 
 from core.constraints import TaskConstraints
-from core.errors import InputError
-from core.settings import setting
+from core.settings import need, need_finite, setting
 
 
 @dataclasses.dataclass(frozen=True)
@@ -52,15 +51,7 @@ class SensorConfig:
         0.5, "π rad", "image processor: a larger phase disagreement between levels rejects")
 
     def __post_init__(self):
-        def need(ok, message):
-            if not ok:
-                raise InputError(message)
-
-        for f in dataclasses.fields(self):
-            value = getattr(self, f.name)
-            for v in value if isinstance(value, tuple) else (value,):
-                need(isinstance(v, (int, float)) and math.isfinite(v),
-                     f"sensor.{f.name} must be a finite number (got {value!r})")
+        need_finite(self, "sensor")
         need(self.baseline_mm > 0, f"sensor.baseline_mm must be positive (got "
              f"{self.baseline_mm:g}); 200-400 mm is typical")
         need(min(self.projector_px) >= 64, "sensor.projector_px must be at least 64 x 64")
@@ -216,10 +207,12 @@ def modulation_transfer(frequency, blur_px) -> np.ndarray:
     return np.abs(np.sinc(nu) * disc)
 
 
-def intensity_sigma_dn(level_dn, sensor: SensorConfig) -> np.ndarray:
-    """σ_I (DN) of one frame at mean ``level_dn``: read noise, shot noise and quantisation."""
+def intensity_sigma_dn(level_dn, sensor: SensorConfig, quantised: bool = True) -> np.ndarray:
+    """σ_I (DN) of one frame at mean ``level_dn``: read and shot noise, and the rounding to
+    whole DN (variance 1/12) unless ``quantised`` is False."""
     gain = sensor.full_scale_dn / sensor.full_well_e  # DN per electron
-    return np.sqrt(sensor.read_noise_dn ** 2 + np.maximum(level_dn, 0) * gain + 1 / 12)
+    return np.sqrt(sensor.read_noise_dn ** 2 + np.maximum(level_dn, 0) * gain
+                   + (1 / 12 if quantised else 0.0))
 
 
 def phase_sigma(modulation_dn, sigma_dn, steps: int, shots: int) -> np.ndarray:

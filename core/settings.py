@@ -54,6 +54,23 @@ def setting(default, unit: str, meaning: str, *, choices: tuple | None = None):
     )
 
 
+def need(ok: bool, message: str) -> None:
+    """Raise :class:`InputError` with ``message`` unless ``ok``: validation in one line."""
+    if not ok:
+        raise InputError(message)
+
+
+def need_finite(obj, section: str) -> None:
+    """Every number (and pair of numbers) of a settings dataclass must be finite."""
+    for f in dataclasses.fields(obj):
+        value = getattr(obj, f.name)
+        for v in value if isinstance(value, tuple) else (value,):
+            if isinstance(v, str):
+                continue
+            need(isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v),
+                 f"{section}.{f.name} must be a finite number (got {value!r})")
+
+
 @dataclasses.dataclass(frozen=True)
 class Declaration:
     """What the user sees of one setting: ``name`` (dotted), default, unit, meaning, type."""

@@ -11,7 +11,7 @@ from core.errors import InputError
 from core.fringe import decode_phase, shifts
 from core.part import load_part
 from core.samples import load_sample
-from core.scanner import (BACKGROUND, GLARE, OUT_OF_FOCUS, SHADOW, VALID, _frames, _sums,
+from core.scanner import (BACKGROUND, GLARE, SHADOW, VALID, _frames, _sums,
                           _verdict, build_world_scene, measure)
 from core.sensor import SensorConfig
 from core.viewpoint import looking_at, sensor_frame

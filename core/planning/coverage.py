@@ -88,8 +88,10 @@ def unoccluded(scene, points, targets) -> np.ndarray:
 
 def measurable(surf: Surface, viewpoint: Viewpoint, tc: TaskConstraints,
                sensor: SensorConfig | None = None, material: PhongMaterial | None = None,
-               ) -> np.ndarray:
+               subset: np.ndarray | None = None) -> np.ndarray:
     """(n,) bool: samples the planner predicts this viewpoint measures.
+
+    With ``subset`` (indices), only those samples are judged and the result has their length.
 
     A sample counts when it lies in the camera's image and the projector's field, in focus
     (depth along the axis within D1..D2), within θ2 of the camera and θ1 of the projector
@@ -100,6 +102,9 @@ def measurable(surf: Surface, viewpoint: Viewpoint, tc: TaskConstraints,
     material = material or PhongMaterial()
     pose = sensor_frame(viewpoint)
     cam, proj = instrument.camera(tc), instrument.projector(tc, sensor)
+    if subset is not None:
+        surf = dataclasses.replace(surf, points=surf.points[subset], normals=surf.normals[subset],
+                                   expected=surf.expected[subset])
     u, v, depth = instrument.project(surf.points, pose, cam)
     near, far = tc.focus_limits_mm
     ok = (depth >= near) & (depth <= far) & (u >= 0) & (u < cam.width) & (v >= 0) & (v < cam.height)

@@ -47,15 +47,19 @@ class Cluster:
 
 def clusters(surf: Surface, samples: np.ndarray, cause: str, eps_mm: float,
              min_points: int = 4) -> list[Cluster]:
-    """DBSCAN (Open3D) over defect samples after voxel thinning; noise points are dropped."""
+    """DBSCAN (Open3D) over defect samples after voxel thinning; noise points are dropped.
+
+    Each cluster holds the thinned samples that DBSCAN grouped (one per voxel).
+    """
     if len(samples) < min_points:
         return []
-    cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(surf.points[samples]))
-    # DBSCAN's memory grows with density: thin on a grid of half the radius first
-    thin, _, kept = cloud.voxel_down_sample_and_trace(eps_mm / 2, cloud.get_min_bound() - 1,
-                                                     cloud.get_max_bound() + 1)
-    representative = np.array([k[0] for k in kept])  # one original sample per voxel
+    # DBSCAN's memory grows with density: keep one sample per voxel of half the radius
+    voxel = np.floor(surf.points[samples] / (eps_mm / 2)).astype(np.int64)
+    representative = np.unique(voxel, axis=0, return_index=True)[1]
+    thin = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(surf.points[samples[representative]]))
     labels = np.asarray(thin.cluster_dbscan(eps=eps_mm, min_points=min_points))
+    if (labels < 0).all():  # only scattered defects: let each neighbourhood be a cluster
+        labels = np.asarray(thin.cluster_dbscan(eps=eps_mm, min_points=1))
     out = []
     for label in np.unique(labels[labels >= 0]):  # one pass per cluster, few of them
         members = samples[representative[labels == label]]
@@ -85,11 +89,12 @@ def around(base: Viewpoint, target, turns=TURNS_DEG, tilts=TILTS_DEG) -> list[Vi
 
 def lobe_half_angle_deg(material: PhongMaterial, sensor: SensorConfig) -> float:
     """Angle between camera ray and mirror direction past which the nominal lobe no longer
-    saturates: Ks·(n+2)/2·cosⁿ(α)·projector level < full scale (Eqn 2.11)."""
+    saturates: Ks·(n+2)/2·cosⁿ(α)·projector level < full scale (Eqn 2.11), the rule the
+    coverage prediction uses. At least 10°: the world's gloss is unknown, so keep a margin."""
     peak = material.ks * (material.n + 2) / 2 * sensor.projector_dn * sensor.exposure
-    if peak <= sensor.full_scale_dn / 2:
-        return 10.0  # even the nominal mirror direction does not saturate: keep a margin
-    return math.degrees(math.acos((sensor.full_scale_dn / 2 / peak) ** (1 / material.n)))
+    if peak <= sensor.full_scale_dn:
+        return 10.0
+    return max(10.0, math.degrees(math.acos((sensor.full_scale_dn / peak) ** (1 / material.n))))
 
 
 def mirror_angle_deg(surf: Surface, samples, view: Viewpoint, tc, sensor) -> np.ndarray:
@@ -106,14 +111,16 @@ def mirror_angle_deg(surf: Surface, samples, view: Viewpoint, tc, sensor) -> np.
     return np.degrees(np.arccos(np.clip(cosine, -1, 1)))
 
 
+def same_pose(view: Viewpoint, existing: list[Viewpoint]) -> list[Viewpoint]:
+    """The viewpoints of ``existing`` at ``view``'s pose, within the tolerances."""
+    cos_limit = math.cos(math.radians(SAME_DIRECTION_DEG))
+    return [o for o in existing if np.linalg.norm(view.position - o.position) < SAME_POSITION_MM
+            and view.direction @ o.direction > cos_limit]
+
+
 def repeats(view: Viewpoint, existing: list[Viewpoint]) -> bool:
-    """Whether ``view`` is within tolerance of a viewpoint already in V (same shots)."""
-    for other in existing:
-        if (np.linalg.norm(view.position - other.position) < SAME_POSITION_MM
-                and view.direction @ other.direction > math.cos(math.radians(SAME_DIRECTION_DEG))
-                and view.shots <= other.shots):
-            return True
-    return False
+    """Whether ``view`` repeats a viewpoint of V: the same pose with no more shots."""
+    return any(view.shots <= o.shots for o in same_pose(view, existing))
 
 
 def feedback_viewpoints(surf: Surface, evaluation: Evaluation, existing: list[Viewpoint], k: int,
@@ -177,16 +184,16 @@ def feedback_viewpoints(surf: Surface, evaluation: Evaluation, existing: list[Vi
             candidates = [c for c in candidates if c.position[2] >= surf.fixture_z]
         fresh = [c for c in candidates if not repeats(c, existing + new)]
         if not fresh and cluster.cause == "inaccuracy":
-            # the poses are taken: ask them for twice the shots instead, up to the cap
-            most = max(v.shots for v in existing + new)
-            fresh = [dataclasses.replace(c, shots=min(max_shots, 2 * most)) for c in candidates]
+            # the poses are taken: ask each for twice the shots it had, up to the cap
+            fresh = [dataclasses.replace(c, shots=min(max_shots, 2 * max(
+                o.shots for o in same_pose(c, existing + new)))) for c in candidates]
             fresh = [c for c in fresh if not repeats(c, existing + new)]
         candidates = fresh
         if cluster.cause == "reflection":
             clear = [c for c in candidates if np.median(mirror_angle_deg(
                 surf, cluster.samples, c, tc, sensor)) > lobe]
             candidates = clear or candidates
-        scored = [(measurable(surf, c, tc, sensor, material)[cluster.samples].mean(), i)
+        scored = [(measurable(surf, c, tc, sensor, material, cluster.samples).mean(), i)
                   for i, c in enumerate(candidates)]
         if not scored:
             continue

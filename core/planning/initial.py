@@ -175,7 +175,7 @@ def unblocked(view: Viewpoint, tile: Tile, surf: Surface, tc: TaskConstraints, s
     about the tile's right and front axes around the same target. None if nothing helps.
     """
     def share(v):
-        return float(measurable(surf, v, tc, sensor, material)[tile.samples].mean())
+        return float(measurable(surf, v, tc, sensor, material, tile.samples).mean())
 
     best, best_share = view, share(view)
     if best_share >= 0.5:
@@ -265,8 +265,6 @@ def initial_viewpoints(surf: Surface, tc: TaskConstraints, settings: PlanSetting
     check_scale(surf.mesh, tc, settings)
     mesh = surf.mesh
     cos2 = math.cos(math.radians(tc.theta2_deg))
-    samples_of = np.split(np.argsort(surf.face, kind="stable"),
-                          np.cumsum(np.bincount(surf.face, minlength=len(mesh.faces)))[:-1])
     pending = np.flatnonzero(~resting_faces(mesh, surf.fixture_z))
     planned: list[Tile] = []
     patches = 0
@@ -282,7 +280,7 @@ def initial_viewpoints(surf: Surface, tc: TaskConstraints, settings: PlanSetting
             faces = faces[~steep]
             if len(faces) == 0:
                 continue
-            samples = np.concatenate([samples_of[f] for f in faces])
+            samples = np.flatnonzero(np.isin(surf.face, faces))
             if len(samples) == 0:  # too small to hold a sample: nothing to plan for
                 continue
             patches += 1
