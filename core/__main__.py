@@ -111,6 +111,8 @@ def _plan(args) -> None:
         f"u={r.u:.4f} v={r.v_mm:.4f} mm Q={r.q:.4f} σ={r.sigma_mm:.4f} mm, "
         f"coverage {r.coverage:.3f}, {r.time_s:.1f} s"))
     out.mkdir(parents=True, exist_ok=True)
+    say("  Δ: registering Pc onto M and mapping its deviation ...")
+    error_block = _error_map(loop, world, settings.build("map", values), out)
     records = [r.as_dict() for r in loop.records]
     report = {
         "part": part_summary(part),
@@ -119,7 +121,7 @@ def _plan(args) -> None:
         "coverage": records[-1]["coverage"],
         "measurable_coverage": round(loop.measurable_coverage, 6),
         "viewpoints": [viewpoint_record(v) for v in loop.viewpoints],
-        "error_map": None,  # Δ (the error map) is not built yet
+        "error_map": error_block,
         "seed": args.seed,
         "settings": {k: settings.format_value(v) for k, v in values.items()},
     }
@@ -127,6 +129,35 @@ def _plan(args) -> None:
     write_table1(out / "table1.csv", loop.records)
     write_viewpoints(out / "viewpoints.csv", loop.viewpoints)
     say(f"  stop: {loop.stop['reason']} at k={loop.stop['k']} -> {out}")
+
+
+def _error_map(loop, world, map_settings, out) -> dict:
+    """Δ of the loop's Pc, its files, and the report block (with the truth where known)."""
+    import trimesh
+
+    from core.error_map import inspect
+    from core.export import write_error_map
+    from core.planning.patches import segment
+
+    mesh = loop.surf.mesh
+    cloud = np.concatenate([s.points for s in loop.scans])
+    registration, emap, outliers = inspect(mesh, cloud, map_settings)
+    worst = emap.worst()
+    write_error_map(out, mesh, emap, worst)
+    labels = np.zeros(len(mesh.faces), int)
+    for r, faces in enumerate(segment(mesh, loop.plan.patch_angle_deg)):
+        labels[faces] = r
+    truth = None
+    if world is not None:  # the simulated truth, to say how right the map is
+        local = trimesh.transform_points(emap.foot, np.linalg.inv(loop.part.placement))
+        truth = round(float(np.sqrt(np.mean((emap.distance_mm
+                                             - world.deviation_at(local)) ** 2))), 5)
+    return {**emap.summary(), "rms_vs_truth_mm": truth, "outliers": outliers, "worst": worst,
+            "regions": emap.regions(labels),
+            "registration": {"method": registration.method,
+                             "fitness": round(registration.fitness, 5),
+                             "rmse_mm": round(registration.rmse_mm, 5),
+                             "transform_mm": np.round(registration.transform, 6).tolist()}}
 
 
 def _views(args) -> None:

@@ -143,3 +143,56 @@ def write_scan(out_dir: str | Path, scan: Scan, extra: dict | None = None) -> di
     if scan.fringe_image is not None:
         write_png(out / "fringe.png", scan.fringe_image)
     return summary
+
+
+def deviation_colours(distance_mm, tolerance_mm: float, go_no_go: bool = False) -> np.ndarray:
+    """(m, 3) uint8 RGB per deviation: a diverging scale over ±2 tolerances (matplotlib's
+    RdBu_r, red proud, blue sunk), or Go/No-Go: green within ± tolerance, red above, blue
+    below."""
+    d = np.asarray(distance_mm, float)
+    if go_no_go:
+        colours = np.where((d > tolerance_mm)[:, None], [[214, 39, 40]],
+                           np.where((d < -tolerance_mm)[:, None], [[31, 119, 180]],
+                                    [[44, 160, 44]]))
+        return colours.astype(np.uint8)
+    from matplotlib import colormaps
+    scaled = np.clip((d + 2 * tolerance_mm) / (4 * tolerance_mm), 0.0, 1.0)
+    return (colormaps["RdBu_r"](scaled)[:, :3] * 255).astype(np.uint8)
+
+
+def render_error_map(path: str | Path, mesh, emap, worst: list[dict],
+                     max_points: int = 400_000) -> None:
+    """The paper's Fig 16 as a PNG: M in grey where no data, the points coloured by their
+    deviation with a colour bar in mm, and labels at the worst deviations (PyVista,
+    off-screen)."""
+    import pyvista as pv
+
+    tol = emap.tolerance_mm
+    step = max(1, len(emap.points) // max_points)
+    plotter = pv.Plotter(off_screen=True, window_size=(1400, 1000))
+    faces = np.hstack([np.full((len(mesh.faces), 1), 3), mesh.faces]).ravel()
+    plotter.add_mesh(pv.PolyData(np.asarray(mesh.vertices), faces), color="#c8c8c8")
+    cloud = pv.PolyData(emap.points[::step])
+    cloud["deviation (mm)"] = emap.distance_mm[::step]
+    plotter.add_mesh(cloud, scalars="deviation (mm)", cmap="RdBu_r", clim=(-2 * tol, 2 * tol),
+                     point_size=3, scalar_bar_args={"title": "deviation (mm)", "n_labels": 5})
+    if worst:
+        plotter.add_point_labels(np.array([w["position_mm"] for w in worst]),
+                                 [f"{w['deviation_mm']:+.3f} mm" for w in worst],
+                                 font_size=14, point_size=8, point_color="black")
+    plotter.view_isometric()
+    plotter.screenshot(str(path))
+    plotter.close()
+
+
+def write_error_map(out_dir: str | Path, mesh, emap, worst: list[dict]) -> None:
+    """Write error_map.ply (coloured points with ``distance_mm``), error_map.csv (x, y, z, d)
+    and error_map.png into ``out_dir``."""
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    write_points(out / "error_map.ply", emap.points,
+                 colors=deviation_colours(emap.distance_mm, emap.tolerance_mm),
+                 distance_mm=emap.distance_mm)
+    np.savetxt(out / "error_map.csv", np.column_stack([emap.points, emap.distance_mm]),
+               fmt="%.4f", delimiter=",", header="x_mm,y_mm,z_mm,d_mm", comments="")
+    render_error_map(out / "error_map.png", mesh, emap, worst)

@@ -32,6 +32,7 @@ SECTIONS = {
     "world": "core.world:WorldSettings",
     "plan": "core.planning.initial:PlanSettings",
     "loop": "core.loop:LoopSettings",
+    "map": "core.error_map:MapSettings",
 }
 
 

@@ -153,6 +153,13 @@ def test_plan_writes_report_table1_and_viewpoints_and_repeats_with_a_seed(tmp_pa
     view = report["viewpoints"][0]
     assert set(view) >= {"id", "k", "position_mm", "direction", "up", "standoff_mm", "shots",
                          "cause", "reachable", "joints_deg", "reach_reason"}
+    block = report["error_map"]
+    for key in ("points", "mean_mm", "std_mm", "min_mm", "max_mm", "rms_vs_truth_mm",
+                "within_tolerance"):
+        assert key in block
+    assert block["points"] > 1000 and block["rms_vs_truth_mm"] is not None
+    for name in ("error_map.ply", "error_map.png", "error_map.csv"):
+        assert (tmp_path / "0" / name).stat().st_size > 1000
     table = (tmp_path / "0" / "table1.csv").read_text().splitlines()
     assert table[0].startswith("k,sigma_mm,time_s,points,Q")
     assert len(table) == len(report["iterations"]) + 1
@@ -176,3 +183,11 @@ def test_plan_bad_input_exits_2_with_one_error_line(args, message):
     assert result.returncode == 2
     lines = result.stderr.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith("error: ") and message in lines[0]
+
+
+def test_plan_of_a_mesh_file_has_no_truth_to_compare(tmp_path):
+    result = run("plan", "sample_parts/two_tone_plate.stl", "--resolution", "160x128",
+                 "--max-iter", "0", "--quiet", "--out", str(tmp_path))
+    assert result.returncode == 0, result.stderr
+    block = json.loads((tmp_path / "report.json").read_text())["error_map"]
+    assert block["rms_vs_truth_mm"] is None and block["points"] > 100

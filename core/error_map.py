@@ -1,0 +1,224 @@
+"""Δ (Eqn 2.15-2.16): the error map E = {[p_i, D(p_i, M)]}, measured points with their signed
+distance to the closest triangle of M, and what an inspector reads off it.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import open3d as o3d
+import trimesh
+
+from core.errors import InputError
+from core.settings import setting
+
+
+@dataclasses.dataclass(frozen=True)
+class MapSettings:
+    """Settings ``map.*`` of Δ: the registration, the density reduction and the tolerance."""
+
+    tolerance_mm: float = setting(0.2, "mm", "± tolerance of the error map's Go/No-Go check")
+    voxel_mm: float = setting(
+        1.0, "mm", "density reduction: voxel on flat areas (half of it where M bends)")
+    outlier_mm: float = setting(
+        3.0, "mm", "points farther than this from M are not the part: dropped and counted")
+    registration: str = setting("robot", "", "robot (the robot's base frame, as the paper) or "
+                                "icp (then robust point-to-plane ICP onto M)",
+                                choices=("robot", "icp"))
+
+    def __post_init__(self):
+        if not (np.isfinite(self.tolerance_mm) and self.tolerance_mm > 0):
+            raise InputError("map.tolerance_mm must be a positive number of mm")
+        if not (np.isfinite(self.voxel_mm) and self.voxel_mm > 0):
+            raise InputError("map.voxel_mm must be a positive number of mm")
+        if not (np.isfinite(self.outlier_mm) and self.outlier_mm > self.tolerance_mm):
+            raise InputError("map.outlier_mm must be a number of mm above map.tolerance_mm")
+        if self.registration not in ("icp", "robot"):
+            raise InputError("map.registration must be icp or robot")
+
+
+@dataclasses.dataclass(frozen=True)
+class ErrorMap:
+    """E of Eqn 2.16.
+
+    Attributes
+    ----------
+    points : (m, 3) float
+        Registered measured points (base frame, mm).
+    distance_mm : (m,) float
+        D(p_i, M), signed: positive outside the part (the surface stands proud).
+    face : (m,) int
+        The closest triangle of M.
+    foot : (m, 3) float
+        The closest point of M (mm).
+    tolerance_mm : float
+        ± limit of the Go/No-Go check.
+    """
+
+    points: np.ndarray
+    distance_mm: np.ndarray
+    face: np.ndarray
+    foot: np.ndarray
+    tolerance_mm: float
+
+    def summary(self) -> dict:
+        """Statistics of the report's ``error_map`` block (mm)."""
+        d = self.distance_mm
+        p5, p50, p95 = np.percentile(d, [5, 50, 95])
+        return {"points": int(len(d)), "mean_mm": round(float(d.mean()), 5),
+                "std_mm": round(float(d.std()), 5), "min_mm": round(float(d.min()), 5),
+                "max_mm": round(float(d.max()), 5),
+                "rms_mm": round(float(np.sqrt(np.mean(d ** 2))), 5),
+                "p5_mm": round(float(p5), 5), "median_mm": round(float(p50), 5),
+                "p95_mm": round(float(p95), 5), "tolerance_mm": self.tolerance_mm,
+                "within_tolerance": round(float(np.mean(np.abs(d) <= self.tolerance_mm)), 5)}
+
+    def worst(self, count: int = 5, separation_mm: float = 30.0) -> list[dict]:
+        """The largest deviations, each at least ``separation_mm`` from the ones before."""
+        order = np.argsort(-np.abs(self.distance_mm))[:20_000]
+        chosen: list[int] = []
+        for i in order:  # stops after ``count`` picks among the worst points
+            if all(np.linalg.norm(self.points[i] - self.points[j]) >= separation_mm
+                   for j in chosen):
+                chosen.append(int(i))
+                if len(chosen) == count:
+                    break
+        return [{"deviation_mm": round(float(self.distance_mm[i]), 4),
+                 "position_mm": np.round(self.points[i], 2).tolist()} for i in chosen]
+
+    def regions(self, labels: np.ndarray) -> list[dict]:
+        """Per region of M (a label per triangle): points, mean, RMS, and share in tolerance."""
+        region = labels[self.face]
+        out = []
+        for r in np.unique(region):  # a handful of regions
+            d = self.distance_mm[region == r]
+            out.append({"region": int(r), "points": int(len(d)),
+                        "mean_mm": round(float(d.mean()), 5),
+                        "rms_mm": round(float(np.sqrt(np.mean(d ** 2))), 5),
+                        "within_tolerance": round(float(np.mean(np.abs(d) <= self.tolerance_mm)), 5)})
+        return out
+
+
+def scene_of(mesh: trimesh.Trimesh) -> o3d.t.geometry.RaycastingScene:
+    scene = o3d.t.geometry.RaycastingScene()
+    scene.add_triangles(o3d.core.Tensor(mesh.vertices.astype(np.float32)),
+                        o3d.core.Tensor(mesh.faces.astype(np.uint32)))
+    return scene
+
+
+def error_map(mesh: trimesh.Trimesh, points, tolerance_mm: float = 0.2,
+              scene: o3d.t.geometry.RaycastingScene | None = None) -> ErrorMap:
+    """Δ (Eqn 2.15): each point's signed distance to the closest triangle of M.
+
+    The closest point comes from Open3D's ray-casting scene (a BVH, not a Python loop); the
+    sign from the outward normal of that triangle, so the map reads "proud" (+) or "sunk"
+    (−) on open sheets as on solids.
+
+    Parameters
+    ----------
+    mesh : trimesh.Trimesh
+        M, placed (mm), normals out.
+    points : (m, 3) float
+        Registered measured points (mm).
+    tolerance_mm : float
+
+    Examples
+    --------
+    >>> plane = trimesh.Trimesh([[0, 0, 0], [10, 0, 0], [0, 10, 0]], [[0, 1, 2]])
+    >>> error_map(plane, [[2.0, 2.0, 0.5], [1.0, 1.0, -0.25]]).distance_mm.round(3).tolist()
+    [0.5, -0.25]
+    """
+    points = np.asarray(points, float)
+    if len(points) == 0:
+        raise InputError("nothing was measured, so there is no error map; check the viewpoints "
+                         "(are they pointed at the part?) and the sensor settings")
+    scene = scene or scene_of(mesh)
+    closest = scene.compute_closest_points(o3d.core.Tensor(points.astype(np.float32)))
+    face = closest["primitive_ids"].numpy().astype(np.int64)
+    foot = closest["points"].numpy().astype(float)
+    offset = points - foot
+    side = np.einsum("ij,ij->i", offset, mesh.face_normals[face])
+    distance = np.linalg.norm(offset, axis=1) * np.where(side < 0, -1.0, 1.0)
+    return ErrorMap(points, distance, face, foot, float(tolerance_mm))
+
+
+def curvature_deg(mesh: trimesh.Trimesh) -> np.ndarray:
+    """(n_faces,) float: the largest angle between a triangle and its neighbours (deg)."""
+    out = np.zeros(len(mesh.faces))
+    angles = np.degrees(mesh.face_adjacency_angles)
+    np.maximum.at(out, mesh.face_adjacency[:, 0], angles)
+    np.maximum.at(out, mesh.face_adjacency[:, 1], angles)
+    return out
+
+
+def thin(points, face, mesh: trimesh.Trimesh, flat_voxel_mm: float = 1.0) -> np.ndarray:
+    """Adaptive density reduction (the paper's note on Eqn 2.13): points averaged per voxel.
+
+    The voxel is ``flat_voxel_mm`` on flat CAD triangles and shrinks to half of it where the
+    surface bends (the triangle's angle to its neighbours rising to 30°), so curved regions
+    keep up to four times the points per area. Averaging the points of a voxel also averages
+    their noise.
+
+    Parameters
+    ----------
+    points : (n, 3) float
+    face : (n,) int
+        The closest triangle of M of each point.
+
+    Returns
+    -------
+    (m, 3) float
+        One averaged point per occupied voxel.
+    """
+    bend = np.clip(curvature_deg(mesh)[face] / 30.0, 0.0, 1.0)
+    level = np.round(bend * 3).astype(int)  # four classes of bending, one grid each
+    out = []
+    for cls in range(4):  # four grids, each vectorised over its points
+        index = np.flatnonzero(level == cls)
+        if len(index) == 0:
+            continue
+        size = flat_voxel_mm * (1.0 - cls / 6)
+        voxel = np.floor(points[index] / size).astype(np.int64)
+        _, inverse, count = np.unique(voxel, axis=0, return_inverse=True, return_counts=True)
+        inverse = inverse.ravel()
+        out.append(np.column_stack([np.bincount(inverse, points[index, a]) / count
+                                    for a in range(3)]))
+    return np.vstack(out) if out else np.zeros((0, 3))
+
+
+def inspect(mesh: trimesh.Trimesh, cloud, settings: MapSettings | None = None):
+    """E = Δ(M, Pc) (Eqn 2.17's output): register Pc onto M, thin it, and map its deviation.
+
+    Parameters
+    ----------
+    mesh : trimesh.Trimesh
+        M, placed (mm).
+    cloud : (n, 3) float
+        Pc, the fused cloud in the robot base frame (mm).
+
+    Returns
+    -------
+    registration : core.registration.Registration
+    emap : ErrorMap
+    outliers : int
+        Points (of the finely thinned cloud) farther than ``map.outlier_mm`` from M, dropped:
+        wrong fringe orders, mixed pixels at edges, anything that is not the part.
+    """
+    from core.registration import register
+
+    settings = settings or MapSettings()
+    cloud = np.asarray(cloud, float)
+    if len(cloud) == 0:
+        raise InputError("nothing was measured, so there is no error map; check the viewpoints "
+                         "(are they pointed at the part?) and the sensor settings")
+    fine = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(cloud))
+    fine = np.asarray(fine.voxel_down_sample(settings.voxel_mm / 4).points)
+    reg = register(fine, mesh, icp=settings.registration == "icp")
+    fine = reg.apply(fine)
+    scene = scene_of(mesh)
+    first = error_map(mesh, fine, settings.tolerance_mm, scene)
+    near = np.abs(first.distance_mm) <= settings.outlier_mm
+    emap = error_map(mesh, thin(fine[near], first.face[near], mesh, settings.voxel_mm),
+                     settings.tolerance_mm, scene)
+    return reg, emap, int((~near).sum())

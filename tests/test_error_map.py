@@ -1,0 +1,119 @@
+"""Δ (Eqn 2.15-2.16): signed distances, thinning, registration, and the map of the pillar."""
+
+import numpy as np
+import pytest
+import trimesh
+
+from core import settings
+from core.error_map import MapSettings, curvature_deg, error_map, inspect, thin
+from core.errors import InputError
+from core.export import deviation_colours
+from core.loop import FeedbackLoop
+from core.registration import register
+from core.samples import load_sample
+
+
+def test_signed_distance_matches_the_closed_form_of_a_triangle():
+    tri = trimesh.Trimesh([[0, 0, 0], [10, 0, 0], [0, 10, 0]], [[0, 1, 2]], process=False)
+    points = np.array([[2.0, 2.0, 0.5], [1.0, 1.0, -0.25], [12.0, 0.0, 0.0], [5.0, 5.0, 3.0]])
+    d = error_map(tri, points).distance_mm
+    # above and below the face; 2 mm beyond the corner (10, 0, 0) in its plane (counted as
+    # outside); above the hypotenuse's midpoint
+    np.testing.assert_allclose(d[:2], [0.5, -0.25], atol=1e-5)
+    assert d[2] == pytest.approx(2.0, abs=1e-5)
+    assert d[3] == pytest.approx(3.0, abs=1e-5)
+
+
+def test_the_sign_reads_proud_as_positive_on_an_open_sheet():
+    mesh = load_sample("pillar")[0].placed()
+    top = mesh.face_normals[:, 2] > 0.99
+    centres = mesh.triangles_center[top][:50]
+    normals = mesh.face_normals[top][:50]
+    d = error_map(mesh, np.vstack([centres + 0.3 * normals, centres - 0.3 * normals])).distance_mm
+    np.testing.assert_allclose(d, np.r_[np.full(50, 0.3), np.full(50, -0.3)], atol=1e-4)
+
+
+def test_thinning_keeps_more_points_where_the_surface_bends():
+    mesh = load_sample("pillar")[0].placed()
+    # denser than the finest voxel, so the voxels and not the input set the density
+    points, face = trimesh.sample.sample_surface(mesh, 1_500_000, seed=0)
+    kept = thin(points, face, mesh, 1.0)
+    faces = error_map(mesh, kept).face
+    bend = curvature_deg(mesh) >= 22.5
+    density = [np.isin(faces, np.flatnonzero(sel)).sum() / mesh.area_faces[sel].sum()
+               for sel in (bend, ~bend)]
+    assert density[0] > 2.0 * density[1]
+    assert len(kept) < 0.5 * len(points)
+
+
+def test_icp_removes_a_known_rigid_offset():
+    mesh = load_sample("step_block")[0].placed()
+    rng = np.random.default_rng(0)
+    points, face = trimesh.sample.sample_surface(mesh, 200_000, seed=1)
+    points = points + rng.normal(0, 0.03, (len(points), 1)) * mesh.face_normals[face]
+    offset = trimesh.transformations.rotation_matrix(np.radians(0.1), [1, 1, 0],
+                                                     points.mean(axis=0))
+    offset[:3, 3] += [0.4, -0.3, 0.5]
+    moved = trimesh.transform_points(points, offset)
+    before = error_map(mesh, moved).distance_mm
+    fit = register(moved, mesh)
+    after = error_map(mesh, fit.apply(moved)).distance_mm
+    assert np.sqrt(np.mean(before ** 2)) > 0.3
+    assert np.sqrt(np.mean(after ** 2)) < 0.05  # back to the 0.03 mm noise
+    np.testing.assert_allclose(fit.transform @ offset, np.eye(4), atol=2e-3)
+    robot = register(moved, mesh, icp=False)
+    assert robot.method == "robot frame only" and np.allclose(robot.transform, np.eye(4))
+
+
+def test_summary_worst_and_go_no_go_colours():
+    mesh = trimesh.Trimesh([[0, 0, 0], [500, 0, 0], [0, 500, 0]], [[0, 1, 2]], process=False)
+    xy = np.random.default_rng(2).uniform(0, 200, (5000, 2))
+    z = np.where(xy[:, 0] < 100, 0.05, 0.5)
+    emap = error_map(mesh, np.column_stack([xy, z]), tolerance_mm=0.2)
+    summary = emap.summary()
+    assert summary["within_tolerance"] == pytest.approx(np.mean(xy[:, 0] < 100), abs=1e-9)
+    assert summary["max_mm"] == pytest.approx(0.5, abs=1e-5)
+    worst = emap.worst(count=3, separation_mm=30.0)
+    assert len(worst) == 3 and all(w["deviation_mm"] == pytest.approx(0.5, abs=1e-4)
+                                   for w in worst)
+    spots = np.array([w["position_mm"] for w in worst])
+    assert min(np.linalg.norm(spots[0] - spots[1:], axis=1)) >= 30.0
+    colours = deviation_colours([0.0, 0.3, -0.3], 0.2, go_no_go=True)
+    assert colours.tolist() == [[44, 160, 44], [214, 39, 40], [31, 119, 180]]
+    scale = deviation_colours([-0.4, 0.0, 0.4], 0.2)
+    assert scale[0, 2] > scale[0, 0] and scale[2, 0] > scale[2, 2]  # blue sunk, red proud
+
+
+def test_nothing_measured_says_so():
+    mesh = load_sample("step_block")[0].placed()
+    with pytest.raises(InputError, match="nothing was measured"):
+        inspect(mesh, np.zeros((0, 3)))
+    with pytest.raises(InputError, match="map.outlier_mm"):
+        MapSettings(outlier_mm=0.1)
+
+
+@pytest.fixture(scope="module")
+def pillar_v0_map():
+    """V0's scans of the pillar with an exact robot, and their error map."""
+    part, world = load_sample("pillar")
+    values = settings.parse_assignments(["tc.resolution_px=640x512", "world.pose_error_mm=0",
+                                         "world.pose_error_deg=0", "loop.max_iter=0"])
+    loop = FeedbackLoop(part, world, values, seed=3)
+    loop.run()
+    _, emap, outliers = inspect(loop.surf.mesh, np.concatenate([s.points for s in loop.scans]))
+    local = trimesh.transform_points(emap.foot, np.linalg.inv(part.placement))
+    return loop, emap, world.deviation_at(local), local
+
+
+def test_the_pillar_proud_left_side_is_found(pillar_v0_map):
+    _, emap, truth, local = pillar_v0_map
+    left, right = local[:, 0] < -250, local[:, 0] > 0
+    assert emap.distance_mm[left].mean() == pytest.approx(0.4, abs=0.05)
+    assert abs(emap.distance_mm[right].mean()) < 0.03
+
+
+def test_the_map_matches_the_true_deviation_within_the_sensor_sigma(pillar_v0_map):
+    loop, emap, truth, _ = pillar_v0_map
+    rms_vs_truth = np.sqrt(np.mean((emap.distance_mm - truth) ** 2))
+    sensor_sigma = np.median(np.concatenate([s.sigma_mm for s in loop.scans]))
+    assert rms_vs_truth < sensor_sigma
