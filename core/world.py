@@ -22,14 +22,18 @@ from core.settings import setting
 
 @dataclasses.dataclass(frozen=True)
 class WorldSettings:
-    """The shop floor's settings ``world.*``: what the measurement meets beyond the part."""
+    """The shop floor's settings ``world.*``: what the measurement meets beyond the part.
+
+    The pose error defaults to the PUMA 560's repeatability, ±0.1 mm in Unimation's
+    specification, taken as ±3σ: 0.03 mm per axis, and 0.003° (0.03 mm at the standoff).
+    """
 
     ambient_dn: float = setting(
         40.0, "DN", "room light: level on an ideal white matte surface at exposure 1")
     pose_error_mm: float = setting(
-        0.1, "mm", "robot pose error: standard deviation of the sensor's position per axis")
+        0.03, "mm", "robot pose error: standard deviation of the sensor's position per axis")
     pose_error_deg: float = setting(
-        0.01, "deg", "robot pose error: standard deviation of the sensor's rotation")
+        0.003, "deg", "robot pose error: standard deviation of the sensor's rotation")
     crease_deg: float = setting(
         30.0, "deg", "shading: edges sharper than this are not smoothed across")
 
