@@ -143,7 +143,7 @@ def _error_map(loop, world, map_settings, out) -> dict:
     cloud = np.concatenate([s.points for s in loop.scans])
     registration, emap, outliers = inspect(mesh, cloud, map_settings)
     worst = emap.worst()
-    write_error_map(out, mesh, emap, worst)
+    write_error_map(out, mesh, emap, worst, go_no_go=map_settings.colours == "go_no_go")
     labels = np.zeros(len(mesh.faces), int)
     for r, faces in enumerate(segment(mesh, loop.plan.patch_angle_deg)):
         labels[faces] = r
@@ -152,7 +152,8 @@ def _error_map(loop, world, map_settings, out) -> dict:
         local = trimesh.transform_points(emap.foot, np.linalg.inv(loop.part.placement))
         truth = round(float(np.sqrt(np.mean((emap.distance_mm
                                              - world.deviation_at(local)) ** 2))), 5)
-    return {**emap.summary(), "rms_vs_truth_mm": truth, "outliers": outliers, "worst": worst,
+    return {**emap.summary(), "rms_vs_truth_mm": truth, "outliers": outliers,
+            "histogram": emap.histogram(), "worst": worst,
             "regions": emap.regions(labels),
             "registration": {"method": registration.method,
                              "fitness": round(registration.fitness, 5),

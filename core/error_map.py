@@ -26,6 +26,9 @@ class MapSettings:
     registration: str = setting("robot", "", "robot (the robot's base frame, as the paper) or "
                                 "icp (then robust point-to-plane ICP onto M)",
                                 choices=("robot", "icp"))
+    colours: str = setting("scale", "", "scale (diverging over ±2 tolerances) or go_no_go "
+                           "(green within tolerance, red proud, blue sunk)",
+                           choices=("scale", "go_no_go"))
 
     def __post_init__(self):
         if not (np.isfinite(self.tolerance_mm) and self.tolerance_mm > 0):
@@ -36,6 +39,8 @@ class MapSettings:
             raise InputError("map.outlier_mm must be a number of mm above map.tolerance_mm")
         if self.registration not in ("icp", "robot"):
             raise InputError("map.registration must be icp or robot")
+        if self.colours not in ("scale", "go_no_go"):
+            raise InputError("map.colours must be scale or go_no_go")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -73,6 +78,13 @@ class ErrorMap:
                 "p5_mm": round(float(p5), 5), "median_mm": round(float(p50), 5),
                 "p95_mm": round(float(p95), 5), "tolerance_mm": self.tolerance_mm,
                 "within_tolerance": round(float(np.mean(np.abs(d) <= self.tolerance_mm)), 5)}
+
+    def histogram(self, bins: int = 40) -> dict:
+        """Counts of the deviations over ±3 tolerances (mm), the rest in the end bins."""
+        edges = np.linspace(-3 * self.tolerance_mm, 3 * self.tolerance_mm, bins + 1)
+        clipped = np.clip(self.distance_mm, edges[0], edges[-1])
+        counts, _ = np.histogram(clipped, edges)
+        return {"edges_mm": np.round(edges, 5).tolist(), "counts": counts.tolist()}
 
     def worst(self, count: int = 5, separation_mm: float = 30.0) -> list[dict]:
         """The largest deviations, each at least ``separation_mm`` from the ones before."""
@@ -143,26 +155,33 @@ def error_map(mesh: trimesh.Trimesh, points, tolerance_mm: float = 0.2,
     return ErrorMap(points, distance, face, foot, float(tolerance_mm))
 
 
-def curvature_deg(mesh: trimesh.Trimesh) -> np.ndarray:
-    """(n_faces,) float: the largest angle between a triangle and its neighbours (deg)."""
+def curvature_deg(mesh: trimesh.Trimesh, crease_deg: float = 45.0) -> np.ndarray:
+    """(n_faces,) float: how much the surface bends at each triangle (deg).
+
+    The largest angle to a neighbour across a shared edge, creases (``crease_deg`` and
+    sharper, a box's edges) left out: they end a face, they do not curve it.
+    """
     out = np.zeros(len(mesh.faces))
     angles = np.degrees(mesh.face_adjacency_angles)
-    np.maximum.at(out, mesh.face_adjacency[:, 0], angles)
-    np.maximum.at(out, mesh.face_adjacency[:, 1], angles)
+    smooth = angles < crease_deg
+    np.maximum.at(out, mesh.face_adjacency[smooth, 0], angles[smooth])
+    np.maximum.at(out, mesh.face_adjacency[smooth, 1], angles[smooth])
     return out
 
 
-def thin(points, face, mesh: trimesh.Trimesh, flat_voxel_mm: float = 1.0) -> np.ndarray:
+def thin(points, foot, face, mesh: trimesh.Trimesh, flat_voxel_mm: float = 1.0) -> np.ndarray:
     """Adaptive density reduction (the paper's note on Eqn 2.13): points averaged per voxel.
 
     The voxel is ``flat_voxel_mm`` on flat CAD triangles and shrinks to half of it where the
     surface bends (the triangle's angle to its neighbours rising to 30°), so curved regions
-    keep up to four times the points per area. Averaging the points of a voxel also averages
-    their noise.
+    keep up to four times the points per area. Points are binned by their closest point on M
+    (``foot``), so a voxel boundary never cuts a surface along its noise, and the points of a
+    voxel are averaged, which averages their noise too.
 
     Parameters
     ----------
-    points : (n, 3) float
+    points, foot : (n, 3) float
+        Measured points and their closest points on M (mm).
     face : (n,) int
         The closest triangle of M of each point.
 
@@ -179,7 +198,8 @@ def thin(points, face, mesh: trimesh.Trimesh, flat_voxel_mm: float = 1.0) -> np.
         if len(index) == 0:
             continue
         size = flat_voxel_mm * (1.0 - cls / 6)
-        voxel = np.floor(points[index] / size).astype(np.int64)
+        # offset off round numbers, where CAD faces tend to lie
+        voxel = np.floor(foot[index] / size + 0.3719).astype(np.int64)
         _, inverse, count = np.unique(voxel, axis=0, return_inverse=True, return_counts=True)
         inverse = inverse.ravel()
         out.append(np.column_stack([np.bincount(inverse, points[index, a]) / count
@@ -219,6 +239,6 @@ def inspect(mesh: trimesh.Trimesh, cloud, settings: MapSettings | None = None):
     scene = scene_of(mesh)
     first = error_map(mesh, fine, settings.tolerance_mm, scene)
     near = np.abs(first.distance_mm) <= settings.outlier_mm
-    emap = error_map(mesh, thin(fine[near], first.face[near], mesh, settings.voxel_mm),
-                     settings.tolerance_mm, scene)
+    emap = error_map(mesh, thin(fine[near], first.foot[near], first.face[near], mesh,
+                                settings.voxel_mm), settings.tolerance_mm, scene)
     return reg, emap, int((~near).sum())

@@ -161,10 +161,10 @@ def deviation_colours(distance_mm, tolerance_mm: float, go_no_go: bool = False) 
 
 
 def render_error_map(path: str | Path, mesh, emap, worst: list[dict],
-                     max_points: int = 400_000) -> None:
+                     max_points: int = 400_000, go_no_go: bool = False) -> None:
     """The paper's Fig 16 as a PNG: M in grey where no data, the points coloured by their
-    deviation with a colour bar in mm, and labels at the worst deviations (PyVista,
-    off-screen)."""
+    deviation with a colour bar in mm (or Go/No-Go against the tolerance), and labels at the
+    worst deviations (PyVista, off-screen)."""
     import pyvista as pv
 
     tol = emap.tolerance_mm
@@ -173,9 +173,16 @@ def render_error_map(path: str | Path, mesh, emap, worst: list[dict],
     faces = np.hstack([np.full((len(mesh.faces), 1), 3), mesh.faces]).ravel()
     plotter.add_mesh(pv.PolyData(np.asarray(mesh.vertices), faces), color="#c8c8c8")
     cloud = pv.PolyData(emap.points[::step])
-    cloud["deviation (mm)"] = emap.distance_mm[::step]
-    plotter.add_mesh(cloud, scalars="deviation (mm)", cmap="RdBu_r", clim=(-2 * tol, 2 * tol),
-                     point_size=3, scalar_bar_args={"title": "deviation (mm)", "n_labels": 5})
+    if go_no_go:
+        cloud["colour"] = deviation_colours(emap.distance_mm[::step], tol, go_no_go=True)
+        plotter.add_mesh(cloud, scalars="colour", rgb=True, point_size=3)
+        plotter.add_legend([[f"within ±{tol:g} mm", "#2ca02c"], ["proud", "#d62728"],
+                            ["sunk", "#1f77b4"]], bcolor="white", size=(0.2, 0.12))
+    else:
+        cloud["deviation (mm)"] = emap.distance_mm[::step]
+        plotter.add_mesh(cloud, scalars="deviation (mm)", cmap="RdBu_r",
+                         clim=(-2 * tol, 2 * tol), point_size=3,
+                         scalar_bar_args={"title": "deviation (mm)", "n_labels": 5})
     if worst:
         plotter.add_point_labels(np.array([w["position_mm"] for w in worst]),
                                  [f"{w['deviation_mm']:+.3f} mm" for w in worst],
@@ -185,14 +192,15 @@ def render_error_map(path: str | Path, mesh, emap, worst: list[dict],
     plotter.close()
 
 
-def write_error_map(out_dir: str | Path, mesh, emap, worst: list[dict]) -> None:
+def write_error_map(out_dir: str | Path, mesh, emap, worst: list[dict],
+                    go_no_go: bool = False) -> None:
     """Write error_map.ply (coloured points with ``distance_mm``), error_map.csv (x, y, z, d)
     and error_map.png into ``out_dir``."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     write_points(out / "error_map.ply", emap.points,
-                 colors=deviation_colours(emap.distance_mm, emap.tolerance_mm),
+                 colors=deviation_colours(emap.distance_mm, emap.tolerance_mm, go_no_go),
                  distance_mm=emap.distance_mm)
     np.savetxt(out / "error_map.csv", np.column_stack([emap.points, emap.distance_mm]),
                fmt="%.4f", delimiter=",", header="x_mm,y_mm,z_mm,d_mm", comments="")
-    render_error_map(out / "error_map.png", mesh, emap, worst)
+    render_error_map(out / "error_map.png", mesh, emap, worst, go_no_go=go_no_go)

@@ -187,7 +187,10 @@ def test_plan_bad_input_exits_2_with_one_error_line(args, message):
 
 def test_plan_of_a_mesh_file_has_no_truth_to_compare(tmp_path):
     result = run("plan", "sample_parts/two_tone_plate.stl", "--resolution", "160x128",
-                 "--max-iter", "0", "--quiet", "--out", str(tmp_path))
+                 "--max-iter", "0", "--quiet", "--out", str(tmp_path),
+                 "--set", "map.colours=go_no_go")
     assert result.returncode == 0, result.stderr
     block = json.loads((tmp_path / "report.json").read_text())["error_map"]
     assert block["rms_vs_truth_mm"] is None and block["points"] > 100
+    assert sum(block["histogram"]["counts"]) == block["points"]
+    assert (tmp_path / "error_map.png").stat().st_size > 1000

@@ -37,7 +37,7 @@ def test_thinning_keeps_more_points_where_the_surface_bends():
     mesh = load_sample("pillar")[0].placed()
     # denser than the finest voxel, so the voxels and not the input set the density
     points, face = trimesh.sample.sample_surface(mesh, 1_500_000, seed=0)
-    kept = thin(points, face, mesh, 1.0)
+    kept = thin(points, points, face, mesh, 1.0)  # the samples lie on M: their own feet
     faces = error_map(mesh, kept).face
     bend = curvature_deg(mesh) >= 22.5
     density = [np.isin(faces, np.flatnonzero(sel)).sum() / mesh.area_faces[sel].sum()
@@ -78,6 +78,8 @@ def test_summary_worst_and_go_no_go_colours():
                                    for w in worst)
     spots = np.array([w["position_mm"] for w in worst])
     assert min(np.linalg.norm(spots[0] - spots[1:], axis=1)) >= 30.0
+    hist = emap.histogram(bins=6)  # ±0.6 mm in 0.2 mm bins
+    assert sum(hist["counts"]) == 5000 and hist["counts"][3] == int((xy[:, 0] < 100).sum())
     colours = deviation_colours([0.0, 0.3, -0.3], 0.2, go_no_go=True)
     assert colours.tolist() == [[44, 160, 44], [214, 39, 40], [31, 119, 180]]
     scale = deviation_colours([-0.4, 0.0, 0.4], 0.2)

@@ -123,3 +123,21 @@ def test_evaluation_of_a_perfect_plate_has_no_holes_and_sigma_from_the_points():
     # one scan: the fused σ of a sample is the RMS point σ there
     assert ev.sigma == pytest.approx(np.sqrt(np.mean(scan.sigma_mm ** 2)), rel=0.1)
     assert abs(np.nanmedian(ev.height_mm[top])) < 0.01
+
+
+@pytest.mark.parametrize("name", ["pillar", "glossy_dome"])
+def test_the_error_map_at_defaults_matches_the_true_deviation_within_sensor_sigma(runs, name):
+    from core.error_map import inspect
+
+    loop = runs[name]
+    part, world = load_sample(name)
+    _, emap, _ = inspect(loop.surf.mesh, np.concatenate([s.points for s in loop.scans]))
+    local = trimesh.transform_points(emap.foot, np.linalg.inv(part.placement))
+    truth = world.deviation_at(local)
+    # the sensor's σ at defaults: one shot at the standoff, as in V0's scans
+    v0 = loop.scans[:loop.records[0].new_viewpoints]
+    sensor_sigma = np.median(np.concatenate([s.sigma_mm for s in v0]))
+    assert np.sqrt(np.mean((emap.distance_mm - truth) ** 2)) < sensor_sigma
+    if name == "pillar":  # the proud left side stands out; the right side does not
+        assert emap.distance_mm[local[:, 0] < -250].mean() > 0.3
+        assert abs(emap.distance_mm[local[:, 0] > 0].mean()) < 0.05
