@@ -9,7 +9,6 @@ memory is the largest Python/numpy allocation during one `measure` (tracemalloc)
 from __future__ import annotations
 
 import sys
-import time
 import tracemalloc
 from pathlib import Path
 
@@ -17,19 +16,12 @@ import numpy as np
 import open3d as o3d
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from timing import best_of  # noqa: E402
 from core.constraints import TaskConstraints  # noqa: E402
 from core.samples import load_sample  # noqa: E402
 from core.scanner import _sensor_rays, build_world_scene, measure  # noqa: E402
 from core.viewpoint import looking_at, sensor_frame  # noqa: E402
-
-
-def best(fn, repeats):
-    times = []
-    for _ in range(repeats):
-        start = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - start)
-    return min(times)
 
 
 def main(repeats: int = 5):
@@ -54,8 +46,8 @@ def main(repeats: int = 5):
         scan = measure(ws, view, tc, rng=0)  # warm caches
         t_floor, t_measure = [], []
         for k in range(repeats):
-            t_floor.append(best(floor, 1))
-            t_measure.append(best(lambda: measure(ws, view, tc, rng=k), 1))
+            t_floor.append(best_of(floor, 1))
+            t_measure.append(best_of(lambda: measure(ws, view, tc, rng=k), 1))
         tracemalloc.start()
         measure(ws, view, tc, rng=0)
         peak = tracemalloc.get_traced_memory()[1] / 2 ** 20
