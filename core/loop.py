@@ -13,7 +13,14 @@ import time
 
 import numpy as np
 
+from core import settings as registry
 from core.errors import InputError
+from core.evaluator import evaluate, sample_graph
+from core.planning.coverage import measurable, surface
+from core.planning.feedback import feedback_viewpoints
+from core.planning.initial import initial_viewpoints
+from core.planning.setcover import candidates
+from core.scanner import build_world_scene, measure
 from core.settings import setting
 
 
@@ -91,18 +98,13 @@ class FeedbackLoop:
     """
 
     def __init__(self, part, world=None, values: dict | None = None, seed: int = 0):
-        from core import settings
-        from core.planning.coverage import surface
-        from core.planning.initial import initial_viewpoints
-        from core.scanner import build_world_scene
-
         values = values or {}
-        self.tc = settings.build("tc", values)
-        self.sensor = settings.build("sensor", values)
-        self.material = settings.build("material", values)
-        self.plan = settings.build("plan", values)
-        self.settings = settings.build("loop", values)
-        world_settings = settings.build("world", values)
+        self.tc = registry.build("tc", values)
+        self.sensor = registry.build("sensor", values)
+        self.material = registry.build("material", values)
+        self.plan = registry.build("plan", values)
+        self.settings = registry.build("loop", values)
+        world_settings = registry.build("world", values)
         self.part = part
         start = time.perf_counter()
         # the world, for Γ only; everything else below is the planner's own knowledge
@@ -122,7 +124,6 @@ class FeedbackLoop:
         self._pending = list(self.viewpoints)
         self._rng = np.random.default_rng(seed)
         self._elapsed = self._setup_s
-        from core.evaluator import sample_graph
         spacing = float(np.sqrt(self.surf.mesh.area / len(self.surf.points)))
         self._graph = sample_graph(self.surf, 2.0 * spacing)
         self._fused: dict = {}  # each scan's share of the fused surface, computed once
@@ -130,9 +131,6 @@ class FeedbackLoop:
     def _measurable(self) -> np.ndarray:
         """Samples some admissible viewpoint could measure: V0's and the set-cover candidates'
         predicted coverage together."""
-        from core.planning.coverage import measurable
-        from core.planning.setcover import candidates
-
         seen = np.zeros(len(self.surf.points), bool)
         for view in self.viewpoints + candidates(self.surf, self.tc, count=150):
             seen |= measurable(self.surf, view, self.tc, self.sensor, self.material)
@@ -147,10 +145,6 @@ class FeedbackLoop:
 
     def step(self) -> IterationRecord:
         """One iteration: Γ for the pending viewpoints, Λ, the switch K, and g_k if open."""
-        from core.evaluator import evaluate
-        from core.planning.feedback import feedback_viewpoints
-        from core.scanner import measure
-
         if self.stop is not None:
             raise RuntimeError("the switch K is closed; the loop has stopped")
         k = len(self.records)
@@ -182,7 +176,7 @@ class FeedbackLoop:
         self._elapsed += t3 - t0
         expected = self.surf.expected
         record = IterationRecord(
-            k=k, viewpoints=len(self.viewpoints) - len(self._pending) * (self.stop is None),
+            k=k, viewpoints=len(self.scans),
             new_viewpoints=len(new), points=ev.points, hole_area_mm2=ev.hole_area_mm2, u=ev.u,
             v_mm=ev.v_mm, q=ev.q, sigma_mm=ev.sigma, time_s=self._elapsed,
             coverage=float(self.surf.weight[ev.covered & expected].sum()
