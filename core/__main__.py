@@ -113,6 +113,9 @@ def _plan(args) -> None:
     out.mkdir(parents=True, exist_ok=True)
     say("  Δ: registering Pc onto M and mapping its deviation ...")
     error_block = _error_map(loop, world, settings.build("map", values), out)
+    from core.robot import reach, robot_block
+    robot_settings = settings.build("robot", values)
+    reaches = [reach(v, robot_settings) for v in loop.viewpoints]
     records = [r.as_dict() for r in loop.records]
     report = {
         "part": part_summary(part),
@@ -120,7 +123,10 @@ def _plan(args) -> None:
         "stop": loop.stop,
         "coverage": records[-1]["coverage"],
         "measurable_coverage": round(loop.measurable_coverage, 6),
-        "viewpoints": [viewpoint_record(v) for v in loop.viewpoints],
+        "viewpoints": [viewpoint_record(v, r) for v, r in zip(loop.viewpoints, reaches)],
+        "robot": {**robot_block(robot_settings, part.placement),
+                  "reachable_fraction": round(sum(r.reachable for r in reaches)
+                                              / len(reaches), 4)},
         "error_map": error_block,
         "seed": args.seed,
         "settings": {k: settings.format_value(v) for k, v in values.items()},
@@ -128,7 +134,8 @@ def _plan(args) -> None:
     write_json(out / "report.json", report)
     write_table1(out / "table1.csv", loop.records)
     write_viewpoints(out / "viewpoints.csv", loop.viewpoints)
-    say(f"  stop: {loop.stop['reason']} at k={loop.stop['k']} -> {out}")
+    say(f"  stop: {loop.stop['reason']} at k={loop.stop['k']}; PUMA 560 reaches "
+        f"{report['robot']['reachable_fraction']:.0%} of the viewpoints -> {out}")
 
 
 def _error_map(loop, world, map_settings, out) -> dict:

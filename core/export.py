@@ -102,12 +102,15 @@ def write_table1(path: str | Path, records) -> None:
     Path(path).write_text("\n".join(rows) + "\n")
 
 
-def viewpoint_record(v) -> dict:
-    """A viewpoint as report.json lists it (reachability joins with the robot check)."""
-    return {"id": v.id, "k": v.k, "position_mm": np.round(v.position, 4).tolist(),
-            "direction": np.round(v.direction, 6).tolist(), "up": np.round(v.up, 6).tolist(),
-            "standoff_mm": round(float(v.standoff_mm), 4), "shots": v.shots, "cause": v.cause,
-            "reachable": None, "joints_deg": None, "reach_reason": "not checked"}
+def viewpoint_record(v, reach=None) -> dict:
+    """A viewpoint as report.json lists it, with its PUMA 560 reachability (core.robot)."""
+    out = {"id": v.id, "k": v.k, "position_mm": np.round(v.position, 4).tolist(),
+           "direction": np.round(v.direction, 6).tolist(), "up": np.round(v.up, 6).tolist(),
+           "standoff_mm": round(float(v.standoff_mm), 4), "shots": v.shots, "cause": v.cause,
+           "reachable": None, "joints_deg": None, "reach_reason": "not checked"}
+    if reach is not None:
+        out.update(reach.as_dict())
+    return out
 
 
 def scan_summary(scan: Scan) -> dict:

@@ -33,6 +33,7 @@ SECTIONS = {
     "plan": "core.planning.initial:PlanSettings",
     "loop": "core.loop:LoopSettings",
     "map": "core.error_map:MapSettings",
+    "robot": "core.robot:RobotSettings",
 }
 
 

@@ -153,6 +153,17 @@ def test_plan_writes_report_table1_and_viewpoints_and_repeats_with_a_seed(tmp_pa
     view = report["viewpoints"][0]
     assert set(view) >= {"id", "k", "position_mm", "direction", "up", "standoff_mm", "shots",
                          "cause", "reachable", "joints_deg", "reach_reason"}
+    # the top view of the plate is within the PUMA 560's reach; its joints recompute its pose
+    top = [v for v in report["viewpoints"] if v["direction"][2] < -0.99][0]
+    assert top["reachable"] and len(top["joints_deg"]) == 6
+    robot = report["robot"]
+    assert {"model", "limit_set", "pedestal_m", "tool_transform_mm",
+            "part_placement_mm"} <= set(robot)
+    import numpy as np
+    from core.robot import flange_pose
+    flange = flange_pose(np.radians(top["joints_deg"]))
+    camera = flange[:3, :3] @ (np.array(robot["tool_transform_mm"])[:3, 3] / 1000) + flange[:3, 3]
+    np.testing.assert_allclose(camera * 1000, top["position_mm"], atol=0.01)
     block = report["error_map"]
     for key in ("points", "mean_mm", "std_mm", "min_mm", "max_mm", "rms_vs_truth_mm",
                 "within_tolerance"):

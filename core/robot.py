@@ -1,0 +1,204 @@
+"""The PUMA 560 that carries the sensor: a Pinocchio model from standard DH, and inverse
+kinematics for a viewpoint.
+
+Standard DH parameters (Corke & Armstrong-Hélouvry, ICRA 1994), without the pedestal: the
+base frame's origin is at the shoulder. Joint limits: Corke's MATLAB toolbox, after Wang &
+Chen 1991. Metres and radians inside this module; mm and degrees at its interface.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import math
+
+import numpy as np
+import pinocchio as pin
+
+from core.settings import need, need_finite, setting
+from core.viewpoint import Viewpoint, sensor_frame
+
+# (d, a, alpha) per joint, metres and radians
+DH = ((0.0, 0.0, math.pi / 2), (0.0, 0.4318, 0.0), (0.15005, 0.0203, -math.pi / 2),
+      (0.4318, 0.0, math.pi / 2), (0.0, 0.0, -math.pi / 2), (0.0, 0.0, 0.0))
+LIMITS_DEG = ((-160, 160), (-45, 225), (-225, 45), (-110, 170), (-100, 100), (-266, 266))
+LIMIT_SET = "Corke MATLAB toolbox (after Wang & Chen 1991)"
+REACH_M = 0.4318 + math.hypot(0.4318, 0.0203)  # shoulder to wrist centre, fully stretched
+
+
+@dataclasses.dataclass(frozen=True)
+class RobotSettings:
+    """Settings ``robot.*``: how the sensor sits on the flange."""
+
+    tool_z_mm: float = setting(
+        150.0, "mm", "flange to the camera's optical centre, along the flange's z axis")
+    roll_step_deg: float = setting(
+        30.0, "deg", "steps of the free rotation about the view axis tried to reach a pose")
+
+    def __post_init__(self):
+        need_finite(self, "robot")
+        need(0 <= self.tool_z_mm <= 1000, "robot.tool_z_mm must lie between 0 and 1000 mm")
+        need(1 <= self.roll_step_deg <= 180, "robot.roll_step_deg must lie between 1 and 180")
+
+
+def dh_matrix(theta, d, a, alpha) -> np.ndarray:
+    """The standard DH link transform Rz(θ)·Tz(d)·Tx(a)·Rx(α), (4, 4)."""
+    ct, st, ca, sa = math.cos(theta), math.sin(theta), math.cos(alpha), math.sin(alpha)
+    return np.array([[ct, -st * ca, st * sa, a * ct], [st, ct * ca, -ct * sa, a * st],
+                     [0, sa, ca, d], [0, 0, 0, 1.0]])
+
+
+@functools.lru_cache(maxsize=1)
+def model() -> tuple[pin.Model, int]:
+    """The PUMA 560 as a Pinocchio model and the id of its flange frame.
+
+    Joint i turns about its own z; it sits at the fixed part Tz(d)·Tx(a)·Rx(α) of link i−1.
+    """
+    m = pin.Model()
+    parent = 0
+    placement = pin.SE3.Identity()
+    for i, (d, a, alpha) in enumerate(DH):
+        parent = m.addJoint(parent, pin.JointModelRZ(), placement, f"joint{i + 1}")
+        m.appendBodyToJoint(parent, pin.Inertia.Random(), pin.SE3.Identity())
+        placement = pin.SE3(dh_matrix(0.0, d, a, alpha))
+    frame = m.addFrame(pin.Frame("flange", parent, 0, placement, pin.FrameType.OP_FRAME))
+    m.lowerPositionLimit = np.radians([lo for lo, _ in LIMITS_DEG])
+    m.upperPositionLimit = np.radians([hi for _, hi in LIMITS_DEG])
+    return m, frame
+
+
+def flange_pose(q) -> np.ndarray:
+    """(4, 4) float: the flange in the base frame (m) at joint angles ``q`` (6,) rad."""
+    m, frame = model()
+    data = m.createData()
+    pin.framesForwardKinematics(m, data, np.asarray(q, float))
+    return data.oMf[frame].homogeneous.copy()
+
+
+NAMED_DEG = {"qz": (0, 0, 0, 0, 0, 0), "qr": (0, 90, -90, 0, 0, 0), "qs": (0, 0, -90, 0, 0, 0),
+             "qn": (0, 45, 180, 0, 45, 0)}
+
+
+def _seeds() -> np.ndarray:
+    """Starting configurations: the named poses, and the shoulder/elbow/wrist combinations
+    (the eight arm configurations of the analytic solution) around a middle pose."""
+    combos = [(s1, e, w) for s1 in (0.0, math.pi) for e in (-0.6, 0.6) for w in (-1.0, 1.0)]
+    seeds = [np.radians(q) for q in NAMED_DEG.values()]
+    seeds += [np.array([s1, 0.6, -math.pi / 2 + e, 0.3, w, 0.0]) for s1, e, w in combos]
+    return np.array(seeds)
+
+
+def _within_limits(q) -> np.ndarray | None:
+    """q moved by whole turns into the joint limits, or None if some joint cannot be."""
+    m, _ = model()
+    out = np.array(q, float)
+    for j in range(6):  # six joints
+        for turn in (0.0, -2 * math.pi, 2 * math.pi, -4 * math.pi, 4 * math.pi):
+            if m.lowerPositionLimit[j] <= out[j] + turn <= m.upperPositionLimit[j]:
+                out[j] += turn
+                break
+        else:
+            return None
+    return out
+
+
+def inverse_kinematics(target, iterations: int = 300, tolerance: float = 1e-10):
+    """All distinct joint solutions (rad) that put the flange at ``target`` (4, 4), metres.
+
+    Damped least squares on Pinocchio's frame Jacobian with the SE(3) log error (the
+    upstream example's scheme), from every seed of :func:`_seeds`. Limits are not applied
+    here; see :func:`_within_limits`.
+    """
+    m, frame = model()
+    data = m.createData()
+    goal = pin.SE3(np.asarray(target, float))
+    found = []
+    for q in _seeds():  # a dozen seeds, each a short iteration over 6 joints
+        q = q.copy()
+        for _ in range(iterations):
+            pin.framesForwardKinematics(m, data, q)
+            error = pin.log6(data.oMf[frame].actInv(goal)).vector
+            if error @ error < tolerance ** 2:
+                break
+            jac = pin.computeFrameJacobian(m, data, q, frame, pin.ReferenceFrame.LOCAL)
+            step = jac.T @ np.linalg.solve(jac @ jac.T + 1e-8 * np.eye(6), error)
+            q = pin.integrate(m, q, step)
+        else:
+            continue
+        q = np.mod(q + math.pi, 2 * math.pi) - math.pi
+        if all(np.abs(np.angle(np.exp(1j * (q - other)))).max() > 1e-4 for other in found):
+            found.append(q)
+    return found
+
+
+@dataclasses.dataclass(frozen=True)
+class Reach:
+    """Whether the robot can put the sensor at a viewpoint, and how."""
+
+    reachable: bool
+    joints_deg: list | None
+    solutions_deg: list
+    roll_deg: float
+    margin_deg: float | None
+    reason: str
+
+    def as_dict(self) -> dict:
+        return {"reachable": self.reachable, "joints_deg": self.joints_deg,
+                "reach_reason": self.reason, "roll_deg": self.roll_deg,
+                "limit_margin_deg": self.margin_deg, "solutions": len(self.solutions_deg)}
+
+
+def tool_transform(settings: RobotSettings) -> np.ndarray:
+    """(4, 4) float: flange-from-sensor (mm): the camera on the flange's z axis, looking
+    along it."""
+    matrix = np.eye(4)
+    matrix[2, 3] = settings.tool_z_mm
+    return matrix
+
+
+def reach(viewpoint: Viewpoint, settings: RobotSettings | None = None) -> Reach:
+    """Inverse kinematics for a viewpoint (mm, base frame), the free roll about its axis used
+    where needed, joint limits respected; the reason when no configuration reaches it."""
+    settings = settings or RobotSettings()
+    m, _ = model()
+    flange_from_sensor = tool_transform(settings)
+    base_from_sensor = sensor_frame(viewpoint)
+    low, high = m.lowerPositionLimit, m.upperPositionLimit
+    rolls = [0.0]
+    step = settings.roll_step_deg
+    rolls += [s * k * step for k in range(1, int(180 / step) + 1) for s in (1, -1)]
+    violated = np.zeros(6, int)
+    any_solution = False
+    for roll in rolls:  # a dozen rolls about the view axis at most
+        turn = np.eye(4)
+        turn[:3, :3] = pin.utils.rotate("z", math.radians(roll))
+        flange = base_from_sensor @ turn @ np.linalg.inv(flange_from_sensor)
+        flange[:3, 3] /= 1000.0  # mm -> m
+        if np.linalg.norm(flange[:3, 3]) > math.hypot(REACH_M, 0.15005) + 1e-3:
+            return Reach(False, None, [], 0.0, None, "beyond reach")
+        solutions = inverse_kinematics(flange)
+        any_solution |= bool(solutions)
+        inside = [q for q in (_within_limits(s) for s in solutions) if q is not None]
+        for s in solutions:
+            violated += (s < low) | (s > high)
+        if inside:
+            margins = [float(np.degrees(np.minimum(q - low, high - q).min())) for q in inside]
+            best = int(np.argmax(margins))
+            chosen = inside[best]
+            reason = "ok" if abs(math.degrees(chosen[4])) > 1.0 else "ok, near a wrist singularity"
+            return Reach(True, np.round(np.degrees(chosen), 4).tolist(),
+                         [np.round(np.degrees(q), 4).tolist() for q in inside], roll,
+                         round(margins[best], 3), reason)
+    if not any_solution:
+        return Reach(False, None, [], 0.0, None, "beyond reach")
+    return Reach(False, None, [], 0.0, None, f"joint limit of joint {int(np.argmax(violated)) + 1}")
+
+
+def robot_block(settings: RobotSettings, placement) -> dict:
+    """What report.json says of the robot, enough to recompute FK from the joints."""
+    return {"model": "PUMA 560, standard DH (Corke & Armstrong-Hélouvry 1994)",
+            "limit_set": LIMIT_SET, "pedestal_m": 0.0,
+            "dh_d_a_alpha": [[d, a, round(math.degrees(al), 6)] for d, a, al in DH],
+            "limits_deg": [list(x) for x in LIMITS_DEG],
+            "tool_transform_mm": tool_transform(settings).tolist(),
+            "part_placement_mm": np.round(np.asarray(placement), 6).tolist()}

@@ -1,0 +1,76 @@
+"""The PUMA 560 (standard DH, Pinocchio): forward kinematics, inverse kinematics, reach."""
+
+import math
+
+import numpy as np
+import pytest
+
+from core.robot import (DH, NAMED_DEG, RobotSettings, flange_pose, inverse_kinematics, model,
+                        reach)
+from core.viewpoint import looking_at
+
+
+def dh_product(q):
+    """An independent forward kinematics: the product of the six standard DH matrices."""
+    out = np.eye(4)
+    for theta, (d, a, alpha) in zip(q, DH):
+        ct, st, ca, sa = math.cos(theta), math.sin(theta), math.cos(alpha), math.sin(alpha)
+        out = out @ np.array([[ct, -st * ca, st * sa, a * ct], [st, ct * ca, -ct * sa, a * st],
+                              [0, sa, ca, d], [0, 0, 0, 1]])
+    return out
+
+
+def test_flange_at_zero_is_at_the_published_point():
+    np.testing.assert_allclose(flange_pose(np.zeros(6))[:3, 3], [0.4521, -0.15005, 0.4318],
+                               atol=1e-6)
+
+
+@pytest.mark.parametrize("name", sorted(NAMED_DEG))
+def test_named_poses_agree_with_an_independent_dh_product(name):
+    q = np.radians(NAMED_DEG[name])
+    np.testing.assert_allclose(flange_pose(q), dh_product(q), atol=1e-9)
+
+
+def test_ik_round_trips_on_random_poses_within_the_limits():
+    m, _ = model()
+    rng = np.random.default_rng(1)
+    for _ in range(100):
+        q = rng.uniform(m.lowerPositionLimit, m.upperPositionLimit)
+        target = flange_pose(q)
+        solutions = inverse_kinematics(target)
+        best = min(solutions, key=lambda s: np.abs(flange_pose(s) - target).max())
+        pose = flange_pose(best)
+        assert np.abs(pose[:3, 3] - target[:3, 3]).max() < 1e-6
+        rotation = pose[:3, :3].T @ target[:3, :3]
+        assert math.acos(min(1.0, (np.trace(rotation) - 1) / 2)) < 1e-6
+        assert len(solutions) <= 8
+
+
+def test_a_viewpoint_two_metres_away_is_beyond_reach():
+    far = looking_at([2000.0, 0.0, 0.0], [1, 0, 0], 600.0)
+    result = reach(far)
+    assert not result.reachable and result.reason == "beyond reach"
+
+
+def test_a_reachable_viewpoint_reports_joints_inside_the_limits_and_the_pose():
+    view = looking_at([500.0, 0.0, -400.0], [0, 0, -1], 600.0)
+    result = reach(view)
+    assert result.reachable and len(result.joints_deg) == 6
+    m, _ = model()
+    q = np.radians(result.joints_deg)
+    assert np.all(q >= m.lowerPositionLimit - 1e-9) and np.all(q <= m.upperPositionLimit + 1e-9)
+    flange = flange_pose(q)
+    camera = flange[:3, :3] @ [0, 0, RobotSettings().tool_z_mm / 1000] + flange[:3, 3]
+    np.testing.assert_allclose(camera * 1000, view.position, atol=1e-3)
+    np.testing.assert_allclose(flange[:3, 2], view.direction, atol=1e-6)
+
+
+def test_a_pose_needing_joint_5_past_its_limit_names_that_joint():
+    # joint 5 at 130° (limit ±100°); every arm configuration for this pose has |q5| > 100°
+    q = np.radians([0, 60, -90, 0, 130, 0])
+    flange = flange_pose(q)
+    camera = flange[:3, :3] @ [0, 0, 0.15] + flange[:3, 3]
+    view = looking_at(camera * 1000 + flange[:3, 2] * 600, flange[:3, 2], 600.0,
+                      up=-flange[:3, 1])
+    result = reach(view, RobotSettings(roll_step_deg=180.0))  # no free roll to escape by
+    assert not result.reachable and result.reason == "joint limit of joint 5"
