@@ -20,7 +20,9 @@ def main():
     tc, plan = TaskConstraints(), PlanSettings()
     for name in sample_names():
         part, _ = load_sample(name)
-        views, _ = initial_viewpoints(surface(part, plan.fixture_z(part)), tc, plan)
+        # f0 as the loop runs it: preferring viewpoints the robot reaches
+        views, _ = initial_viewpoints(surface(part, plan.fixture_z(part)), tc, plan,
+                                      reachable=lambda v: reach(v).reachable)
         times, results = [], []
         for view in views:
             start = time.perf_counter()

@@ -115,7 +115,7 @@ def _plan(args) -> None:
     error_block = _error_map(loop, world, settings.build("map", values), out)
     from core.robot import reach, robot_block
     robot_settings = settings.build("robot", values)
-    reaches = [reach(v, robot_settings) for v in loop.viewpoints]
+    reaches = [reach(v, robot_settings, loop.surf.mesh) for v in loop.viewpoints]
     records = [r.as_dict() for r in loop.records]
     report = {
         "part": part_summary(part),
@@ -126,7 +126,8 @@ def _plan(args) -> None:
         "viewpoints": [viewpoint_record(v, r) for v, r in zip(loop.viewpoints, reaches)],
         "robot": {**robot_block(robot_settings, part.placement),
                   "reachable_fraction": round(sum(r.reachable for r in reaches)
-                                              / len(reaches), 4)},
+                                              / len(reaches), 4),
+                  **_tour(loop.viewpoints, reaches)},
         "error_map": error_block,
         "seed": args.seed,
         "settings": {k: settings.format_value(v) for k, v in values.items()},
@@ -166,6 +167,15 @@ def _error_map(loop, world, map_settings, out) -> dict:
                              "fitness": round(registration.fitness, 5),
                              "rmse_mm": round(registration.rmse_mm, 5),
                              "transform_mm": np.round(registration.transform, 6).tolist()}}
+
+
+def _tour(viewpoints, reaches) -> dict:
+    """The reachable viewpoints ordered into a tour, and its joint travel."""
+    from core.robot import tour
+
+    reachable = [(v, r) for v, r in zip(viewpoints, reaches) if r.reachable]
+    order, travel = tour([r.joints_deg for _, r in reachable])
+    return {"tour": [reachable[i][0].id for i in order], "joint_travel_deg": round(travel, 3)}
 
 
 def _views(args) -> None:

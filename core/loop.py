@@ -20,6 +20,7 @@ from core.planning.coverage import measurable, surface
 from core.planning.feedback import feedback_viewpoints
 from core.planning.initial import initial_viewpoints
 from core.planning.setcover import candidates
+from core.robot import reach
 from core.scanner import build_world_scene, measure
 from core.settings import setting
 
@@ -105,13 +106,14 @@ class FeedbackLoop:
         self.plan = registry.build("plan", values)
         self.settings = registry.build("loop", values)
         world_settings = registry.build("world", values)
+        self.robot = registry.build("robot", values)
         self.part = part
         start = time.perf_counter()
         # the world, for Γ only; everything else below is the planner's own knowledge
         self._world = build_world_scene(part, world, world_settings, self.material)
         self.surf = surface(part, self.plan.fixture_z(part), self.plan.coverage_spacing_mm, seed)
         self.viewpoints, _ = initial_viewpoints(self.surf, self.tc, self.plan, self.sensor,
-                                                self.material)
+                                                self.material, self.reachable)
         if not self.viewpoints:
             raise InputError(f"f0 found no viewpoint for {part.name} under these task "
                              "constraints; check tc.fov_mm, tc.standoff_mm and plan.fixture")
@@ -127,6 +129,10 @@ class FeedbackLoop:
         spacing = float(np.sqrt(self.surf.mesh.area / len(self.surf.points)))
         self._graph = sample_graph(self.surf, 2.0 * spacing)
         self._fused: dict = {}  # each scan's share of the fused surface, computed once
+
+    def reachable(self, viewpoint) -> bool:
+        """Whether the PUMA 560 can put the sensor at ``viewpoint`` (the planner prefers so)."""
+        return reach(viewpoint, self.robot, self.surf.mesh).reachable
 
     def _measurable(self) -> np.ndarray:
         """Samples some admissible viewpoint could measure: V0's and the set-cover candidates'
@@ -168,7 +174,7 @@ class FeedbackLoop:
             self._pending = feedback_viewpoints(
                 self.surf, ev, self.viewpoints, k + 1, self.tc, self.sensor, self.material,
                 sigma_target_mm=loop.sigma_target_mm, max_shots=loop.max_shots,
-                max_new=loop.max_new)
+                max_new=loop.max_new, reachable=self.reachable)
             self.viewpoints = self.viewpoints + self._pending
             if not self._pending:
                 self.stop = {"reason": "no_new_viewpoints", "k": k}

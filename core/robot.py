@@ -12,6 +12,7 @@ import dataclasses
 import functools
 import math
 
+import coal
 import numpy as np
 import pinocchio as pin
 
@@ -34,11 +35,15 @@ class RobotSettings:
         150.0, "mm", "flange to the camera's optical centre, along the flange's z axis")
     roll_step_deg: float = setting(
         30.0, "deg", "steps of the free rotation about the view axis tried to reach a pose")
+    sensor_box_mm: tuple[float, float] = setting(
+        (340.0, 120.0), "mm", "sensor body for the collision check: length along the baseline "
+        "x height; it reaches from the camera back to the flange")
 
     def __post_init__(self):
         need_finite(self, "robot")
         need(0 <= self.tool_z_mm <= 1000, "robot.tool_z_mm must lie between 0 and 1000 mm")
         need(1 <= self.roll_step_deg <= 180, "robot.roll_step_deg must lie between 1 and 180")
+        need(min(self.sensor_box_mm) > 0, "robot.sensor_box_mm must be positive")
 
 
 def dh_matrix(theta, d, a, alpha) -> np.ndarray:
@@ -145,7 +150,8 @@ class Reach:
     def as_dict(self) -> dict:
         return {"reachable": self.reachable, "joints_deg": self.joints_deg,
                 "reach_reason": self.reason, "roll_deg": self.roll_deg,
-                "limit_margin_deg": self.margin_deg, "solutions": len(self.solutions_deg)}
+                "limit_margin_deg": self.margin_deg, "other_solutions_deg": [
+                    q for q in self.solutions_deg if q != self.joints_deg]}
 
 
 def tool_transform(settings: RobotSettings) -> np.ndarray:
@@ -156,10 +162,46 @@ def tool_transform(settings: RobotSettings) -> np.ndarray:
     return matrix
 
 
-def reach(viewpoint: Viewpoint, settings: RobotSettings | None = None) -> Reach:
-    """Inverse kinematics for a viewpoint (mm, base frame), the free roll about its axis used
-    where needed, joint limits respected; the reason when no configuration reaches it."""
+@functools.lru_cache(maxsize=8)
+def _part_model(vertices: bytes, faces: bytes) -> coal.BVHModelOBBRSS:
+    model = coal.BVHModelOBBRSS()
+    v = np.frombuffer(vertices).reshape(-1, 3)
+    f = np.frombuffer(faces, dtype=np.int64).reshape(-1, 3)
+    model.beginModel(len(f), len(v))
+    model.addVertices(v)
+    model.addTriangles(f)
+    model.endModel()
+    return model
+
+
+def sensor_collides(viewpoint: Viewpoint, mesh, settings: RobotSettings | None = None) -> bool:
+    """Whether the sensor body and flange, as a box from the camera back to the flange,
+    intersect the part (coal, the collision library that ships with Pinocchio). mm."""
     settings = settings or RobotSettings()
+    part = _part_model(np.ascontiguousarray(mesh.vertices, float).tobytes(),
+                       np.ascontiguousarray(mesh.faces, np.int64).tobytes())
+    length, height = settings.sensor_box_mm
+    depth = max(settings.tool_z_mm, 1.0)
+    body = coal.Box(length, height, depth)
+    pose = sensor_frame(viewpoint)
+    # the box spans from the camera back to the flange, centred on the baseline's middle
+    centre = pose[:3, :3] @ [length / 2 - 45.0, 0.0, -depth / 2] + pose[:3, 3]
+    request, result = coal.CollisionRequest(), coal.CollisionResult()
+    coal.collide(body, coal.Transform3s(pose[:3, :3], centre), part, coal.Transform3s(),
+                 request, result)
+    return result.isCollision()
+
+
+def reach(viewpoint: Viewpoint, settings: RobotSettings | None = None, mesh=None) -> Reach:
+    """Inverse kinematics for a viewpoint (mm, base frame), the free roll about its axis used
+    where needed, joint limits respected; the reason when no configuration reaches it.
+
+    With the part's placed ``mesh``, a sensor that would hit the part is unreachable
+    ("collision of the sensor with the part").
+    """
+    settings = settings or RobotSettings()
+    if mesh is not None and sensor_collides(viewpoint, mesh, settings):
+        return Reach(False, None, [], 0.0, None, "collision of the sensor with the part")
     m, _ = model()
     flange_from_sensor = tool_transform(settings)
     base_from_sensor = sensor_frame(viewpoint)
@@ -202,3 +244,32 @@ def robot_block(settings: RobotSettings, placement) -> dict:
             "limits_deg": [list(x) for x in LIMITS_DEG],
             "tool_transform_mm": tool_transform(settings).tolist(),
             "part_placement_mm": np.round(np.asarray(placement), 6).tolist()}
+
+
+def tour(joints_deg) -> tuple[list[int], float]:
+    """Order configurations (m, 6) deg into a tour: nearest neighbour in joint space from the
+    first, then 2-opt until no swap shortens it. Returns the order and the total joint travel
+    (deg, the sum over moves of the largest joint change, as the joints move together)."""
+    q = np.asarray(joints_deg, float)
+    if len(q) == 0:
+        return [], 0.0
+    cost = np.abs(q[:, None, :] - q[None, :, :]).max(axis=2)  # (m, m) pairwise moves
+    order, left = [0], set(range(1, len(q)))
+    while left:  # one pass per configuration
+        nxt = min(left, key=lambda j: cost[order[-1], j])
+        order.append(nxt)
+        left.remove(nxt)
+    improved = True
+    while improved:  # 2-opt: reverse a stretch whenever that shortens the tour
+        improved = False
+        for i in range(1, len(order) - 1):
+            for j in range(i + 1, len(order)):
+                a, b, c = order[i - 1], order[i], order[j]
+                d = order[j + 1] if j + 1 < len(order) else None
+                old = cost[a, b] + (cost[c, d] if d is not None else 0.0)
+                new = cost[a, c] + (cost[b, d] if d is not None else 0.0)
+                if new < old - 1e-9:
+                    order[i:j + 1] = order[i:j + 1][::-1]
+                    improved = True
+    travel = float(sum(cost[order[k], order[k + 1]] for k in range(len(order) - 1)))
+    return order, travel

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from core.robot import (DH, NAMED_DEG, RobotSettings, flange_pose, inverse_kinematics, model,
-                        reach)
+                        reach, tour)
 from core.viewpoint import looking_at
 
 
@@ -74,3 +74,43 @@ def test_a_pose_needing_joint_5_past_its_limit_names_that_joint():
                       up=-flange[:3, 1])
     result = reach(view, RobotSettings(roll_step_deg=180.0))  # no free roll to escape by
     assert not result.reachable and result.reason == "joint limit of joint 5"
+
+
+@pytest.mark.parametrize("name", ["pillar", "step_block", "glossy_dome", "two_tone_plate"])
+def test_over_half_of_v0_is_reachable_at_the_default_placement(name):
+    from core.constraints import TaskConstraints
+    from core.planning.coverage import surface
+    from core.planning.initial import PlanSettings, initial_viewpoints
+    from core.samples import load_sample
+
+    part, _ = load_sample(name)
+    plan = PlanSettings()
+    views, _ = initial_viewpoints(surface(part, plan.fixture_z(part)), TaskConstraints(), plan,
+                                  reachable=lambda v: reach(v).reachable)
+    share = np.mean([reach(v).reachable for v in views])
+    assert share > 0.5
+
+
+def test_tour_visits_each_configuration_once_and_beats_the_given_order():
+    rng = np.random.default_rng(4)
+    joints = rng.uniform(-90, 90, (12, 6))
+    order, travel = tour(joints)
+    assert sorted(order) == list(range(12)) and order[0] == 0
+    as_given = sum(np.abs(joints[k + 1] - joints[k]).max() for k in range(11))
+    assert travel < as_given
+    line = np.outer(np.arange(5.0), np.ones(6)) * 10  # configurations on a line
+    assert tour(line[[0, 3, 1, 4, 2]]) == ([0, 2, 4, 1, 3], 40.0)
+
+
+def test_a_sensor_inside_the_part_collides_and_one_above_it_does_not():
+    from core.samples import load_sample
+    from core.robot import sensor_collides
+
+    mesh = load_sample("step_block")[0].placed()
+    top = mesh.bounds[1, 2]
+    above = looking_at([550.0, 0.0, top], [0, 0, -1], 600.0)
+    buried = looking_at([550.0, 0.0, top - 300], [0, 0, -1], 250.0)  # camera 50 mm under the top
+    assert not sensor_collides(above, mesh)
+    assert sensor_collides(buried, mesh)
+    result = reach(buried, mesh=mesh)
+    assert not result.reachable and result.reason == "collision of the sensor with the part"

@@ -126,7 +126,7 @@ def repeats(view: Viewpoint, existing: list[Viewpoint]) -> bool:
 def feedback_viewpoints(surf: Surface, evaluation: Evaluation, existing: list[Viewpoint], k: int,
                         tc: TaskConstraints, sensor: SensorConfig, material: PhongMaterial, *,
                         sigma_target_mm: float = 0.1, max_shots: int = 16,
-                        max_new: int = 12) -> list[Viewpoint]:
+                        max_new: int = 12, reachable=None) -> list[Viewpoint]:
     """g_k (Eqn 2.10): new viewpoints V_k from Λ's defect maps.
 
     Parameters
@@ -144,6 +144,9 @@ def feedback_viewpoints(surf: Surface, evaluation: Evaluation, existing: list[Vi
         Accuracy target and the cap on shots per viewpoint.
     max_new : int
         At most this many new viewpoints, the clusters with most area first.
+    reachable : callable, optional
+        ``reachable(viewpoint) -> bool``, the robot's check: reachable candidates win when one
+        sees the cluster at all.
 
     Returns
     -------
@@ -195,9 +198,11 @@ def feedback_viewpoints(surf: Surface, evaluation: Evaluation, existing: list[Vi
             candidates = clear or candidates
         scored = [(measurable(surf, c, tc, sensor, material, cluster.samples).mean(), i)
                   for i, c in enumerate(candidates)]
-        if not scored:
-            continue
-        share, best = max(scored)
-        if share > 0:
+        scored = [(share, i) for share, i in scored if share > 0]
+        if reachable is not None:
+            in_reach = [(share, i) for share, i in scored if reachable(candidates[i])]
+            scored = in_reach or scored
+        if scored:
+            _, best = max(scored)
             new.append(dataclasses.replace(candidates[best], id=len(existing) + len(new)))
     return new

@@ -23,7 +23,7 @@ from core.settings import setting
 from core.viewpoint import Viewpoint
 
 MIN_PIXELS_ACROSS = 32
-TILTS_DEG = (20.0, 35.0, 50.0)  # tried when a tile's straight view is blocked
+TILTS_DEG = (20.0, 35.0, 50.0, 65.0)  # tried when a tile's straight view is blocked or unreachable
 
 
 @dataclasses.dataclass(frozen=True)
@@ -166,20 +166,31 @@ def rotate(vectors, axis, angle_deg: float) -> np.ndarray:
             + np.outer(v @ axis, axis).reshape(v.shape) * (1 - math.cos(a)))
 
 
-def unblocked(view: Viewpoint, tile: Tile, surf: Surface, tc: TaskConstraints, sensor=None,
-              material=None) -> Viewpoint | None:
-    """The tile's view, or a tilted one when M blocks the straight view of most of the tile.
+def best_view(view: Viewpoint, tile: Tile, surf: Surface, tc: TaskConstraints, sensor=None,
+              material=None, reachable=None) -> Viewpoint | None:
+    """The tile's straight view, or a tilted one when that one is blocked or out of reach.
 
     A straight view predicted to measure under half of the tile's samples (a pocket's inner
-    wall seen through the part, say) is swapped for the best of views tilted by TILTS_DEG
-    about the tile's right and front axes around the same target. None if nothing helps.
+    wall seen through the part, say), or one ``reachable`` rejects, is swapped for the best of
+    views tilted by TILTS_DEG about the tile's right and front axes around the same target.
+    Reachable views are preferred; an unreachable one is kept only when no reachable view
+    sees the tile at all (it is flagged in the report). None if no view sees the tile.
+
+    Parameters
+    ----------
+    reachable : callable, optional
+        ``reachable(viewpoint) -> bool``, the robot's check; None treats all as reachable.
     """
     def share(v):
         return float(measurable(surf, v, tc, sensor, material, tile.samples).mean())
 
-    best, best_share = view, share(view)
-    if best_share >= 0.5:
+    def can(v):
+        return reachable is None or reachable(v)
+
+    straight = share(view)
+    if straight >= 0.5 and can(view):
         return view
+    candidates = [(straight, view)]
     for axis in (tile.right, tile.front):
         for tilt in TILTS_DEG:
             for sign in (1.0, -1.0):
@@ -190,10 +201,10 @@ def unblocked(view: Viewpoint, tile: Tile, surf: Surface, tc: TaskConstraints, s
                     direction=direction, up=up)
                 if surf.fixture_z is not None and candidate.position[2] < surf.fixture_z:
                     continue
-                got = share(candidate)
-                if got > best_share:
-                    best, best_share = candidate, got
-    return best if best_share > 0 else None
+                candidates.append((share(candidate), candidate))
+    reach_ok = [(got, v) for got, v in candidates if got > 0 and can(v)]
+    pool = reach_ok or [(got, v) for got, v in candidates if got > 0]
+    return max(pool, key=lambda c: c[0])[1] if pool else None
 
 
 def prune(viewpoints: list[Viewpoint], matrix: np.ndarray, weights: np.ndarray,
@@ -233,7 +244,8 @@ def check_scale(mesh, tc: TaskConstraints, settings: PlanSettings) -> None:
 
 
 def initial_viewpoints(surf: Surface, tc: TaskConstraints, settings: PlanSettings | None = None,
-                       sensor=None, material=None) -> tuple[list[Viewpoint], list[Tile]]:
+                       sensor=None, material=None,
+                       reachable=None) -> tuple[list[Viewpoint], list[Tile]]:
     """f0 (Eqn 2.9): the initial viewpoint set V0 of the bounding-box method (Fig 4).
 
     Parameters
@@ -246,13 +258,16 @@ def initial_viewpoints(surf: Surface, tc: TaskConstraints, settings: PlanSetting
     sensor : SensorConfig, optional
     material : PhongMaterial, optional
         The nominal material the planner is told.
+    reachable : callable, optional
+        ``reachable(viewpoint) -> bool``: the robot's check, so f0 prefers views it can reach.
 
     Returns
     -------
     viewpoints : list of Viewpoint
         V0, ``cause="initial"``, ``k=0``, ids from 0; none below the fixture plane; a tile
-        whose straight view M blocks gets a tilted one (:func:`unblocked`); views that add
-        next to nothing to the others are left out (:func:`prune`).
+        whose straight view M blocks, or the robot cannot reach, gets a tilted one
+        (:func:`best_view`); views that add next to nothing to the others are left out
+        (:func:`prune`).
     tiles : list of Tile
         The tile of each viewpoint, in the same order.
 
@@ -300,7 +315,7 @@ def initial_viewpoints(surf: Surface, tc: TaskConstraints, settings: PlanSetting
         view = tile_viewpoint(tile, tc, id=len(viewpoints), k=0, cause="initial")
         if surf.fixture_z is not None and view.position[2] < surf.fixture_z:
             continue  # the table is in the way: no viewpoint from below it
-        view = unblocked(view, tile, surf, tc, sensor, material)
+        view = best_view(view, tile, surf, tc, sensor, material, reachable)
         if view is not None:
             viewpoints.append(view)
             kept.append(tile)
