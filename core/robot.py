@@ -221,8 +221,10 @@ def reach(viewpoint: Viewpoint, settings: RobotSettings | None = None, mesh=None
         solutions = inverse_kinematics(flange)
         any_solution |= bool(solutions)
         inside = [q for q in (_within_limits(s) for s in solutions) if q is not None]
-        for s in solutions:
-            violated += (s < low) | (s > high)
+        turns = 2 * math.pi * np.arange(-2, 3)
+        for s in solutions:  # which joints no whole turn brings inside its limits
+            shifted = s[:, None] + turns[None, :]
+            violated += ~((shifted >= low[:, None]) & (shifted <= high[:, None])).any(axis=1)
         if inside:
             margins = [float(np.degrees(np.minimum(q - low, high - q).min())) for q in inside]
             best = int(np.argmax(margins))
