@@ -198,11 +198,11 @@ def feedback_viewpoints(surf: Surface, evaluation: Evaluation, existing: list[Vi
             candidates = clear or candidates
         scored = [(measurable(surf, c, tc, sensor, material, cluster.samples).mean(), i)
                   for i, c in enumerate(candidates)]
-        scored = [(share, i) for share, i in scored if share > 0]
-        if reachable is not None:
-            in_reach = [(share, i) for share, i in scored if reachable(candidates[i])]
-            scored = in_reach or scored
-        if scored:
-            _, best = max(scored)
-            new.append(dataclasses.replace(candidates[best], id=len(existing) + len(new)))
+        scored = sorted(((share, i) for share, i in scored if share > 0), reverse=True)
+        if not scored:
+            continue
+        # the best candidate the robot reaches (checked best first), else the best of all
+        best = next((i for _, i in scored if reachable is None or reachable(candidates[i])),
+                    scored[0][1])
+        new.append(dataclasses.replace(candidates[best], id=len(existing) + len(new)))
     return new

@@ -202,9 +202,9 @@ def best_view(view: Viewpoint, tile: Tile, surf: Surface, tc: TaskConstraints, s
                 if surf.fixture_z is not None and candidate.position[2] < surf.fixture_z:
                     continue
                 candidates.append((share(candidate), candidate))
-    reach_ok = [(got, v) for got, v in candidates if got > 0 and can(v)]
-    pool = reach_ok or [(got, v) for got, v in candidates if got > 0]
-    return max(pool, key=lambda c: c[0])[1] if pool else None
+    seeing = sorted((c for c in candidates if c[0] > 0), key=lambda c: -c[0])
+    # the best view the robot reaches (checked best first), else the best of all
+    return next((v for _, v in seeing if can(v)), seeing[0][1] if seeing else None)
 
 
 def prune(viewpoints: list[Viewpoint], matrix: np.ndarray, weights: np.ndarray,
