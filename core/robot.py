@@ -31,17 +31,26 @@ REACH_M = 0.4318 + math.hypot(0.4318, 0.0203)  # shoulder to wrist centre, fully
 class RobotSettings:
     """Settings ``robot.*``: how the sensor sits on the flange."""
 
-    tool_z_mm: float = setting(
-        150.0, "mm", "flange to the camera's optical centre, along the flange's z axis")
+    tool_xyz_mm: tuple[float, float, float] = setting(
+        (0.0, 0.0, 150.0), "mm", "tool transform, translation: the camera's optical centre "
+        "in the flange frame")
+    tool_rpy_deg: tuple[float, float, float] = setting(
+        (0.0, 0.0, 0.0), "deg", "tool transform, rotation: the sensor frame in the flange frame "
+        "as roll, pitch, yaw about the flange's fixed x, y, z (R = Rz·Ry·Rx)")
     roll_step_deg: float = setting(
         30.0, "deg", "steps of the free rotation about the view axis tried to reach a pose")
+    wrist_singular_deg: float = setting(
+        2.0, "deg", "a pose with joint 5 this close to 0 (wrist axes 4 and 6 aligned) is a "
+        "wrist singularity and counts as unreachable")
     sensor_box_mm: tuple[float, float] = setting(
         (340.0, 120.0), "mm", "sensor body for the collision check: length along the baseline "
         "x height; it reaches from the camera back to the flange")
 
     def __post_init__(self):
         need_finite(self, "robot")
-        need(0 <= self.tool_z_mm <= 1000, "robot.tool_z_mm must lie between 0 and 1000 mm")
+        need(math.dist(self.tool_xyz_mm, (0, 0, 0)) <= 1000,
+             "robot.tool_xyz_mm must put the camera within 1000 mm of the flange")
+        need(0 <= self.wrist_singular_deg < 90, "robot.wrist_singular_deg must lie in [0, 90)")
         need(1 <= self.roll_step_deg <= 180, "robot.roll_step_deg must lie between 1 and 180")
         need(min(self.sensor_box_mm) > 0, "robot.sensor_box_mm must be positive")
 
@@ -155,10 +164,12 @@ class Reach:
 
 
 def tool_transform(settings: RobotSettings) -> np.ndarray:
-    """(4, 4) float: flange-from-sensor (mm): the camera on the flange's z axis, looking
+    """(4, 4) float: flange-from-sensor (mm), from ``robot.tool_xyz_mm`` and
+    ``robot.tool_rpy_deg``; by default the camera 150 mm out on the flange's z axis, looking
     along it."""
     matrix = np.eye(4)
-    matrix[2, 3] = settings.tool_z_mm
+    matrix[:3, :3] = pin.rpy.rpyToMatrix(np.radians(settings.tool_rpy_deg))
+    matrix[:3, 3] = settings.tool_xyz_mm
     return matrix
 
 
@@ -181,7 +192,8 @@ def sensor_collides(viewpoint: Viewpoint, mesh, settings: RobotSettings | None =
     part = _part_model(np.ascontiguousarray(mesh.vertices, float).tobytes(),
                        np.ascontiguousarray(mesh.faces, np.int64).tobytes())
     length, height = settings.sensor_box_mm
-    depth = max(settings.tool_z_mm, 1.0)
+    flange = np.linalg.inv(tool_transform(settings))[:3, 3]  # the flange in the sensor frame
+    depth = max(-flange[2], 1.0)
     body = coal.Box(length, height, depth)
     pose = sensor_frame(viewpoint)
     # the box spans from the camera back to the flange, centred on the baseline's middle
@@ -196,8 +208,9 @@ def reach(viewpoint: Viewpoint, settings: RobotSettings | None = None, mesh=None
     """Inverse kinematics for a viewpoint (mm, base frame), the free roll about its axis used
     where needed, joint limits respected; the reason when no configuration reaches it.
 
-    With the part's placed ``mesh``, a sensor that would hit the part is unreachable
-    ("collision of the sensor with the part").
+    The reason is "ok", "beyond reach", "joint limit of joint j", "wrist singularity (joint 5
+    within ...° of 0)" (the roll about the view axis turns joint 6 only, so it cannot help
+    there) or, with the part's placed ``mesh``, "collision of the sensor with the part".
     """
     settings = settings or RobotSettings()
     if mesh is not None and sensor_collides(viewpoint, mesh, settings):
@@ -210,7 +223,7 @@ def reach(viewpoint: Viewpoint, settings: RobotSettings | None = None, mesh=None
     step = settings.roll_step_deg
     rolls += [s * k * step for k in range(1, int(180 / step) + 1) for s in (1, -1)]
     violated = np.zeros(6, int)
-    any_solution = False
+    any_solution = wrist_singular = False
     for roll in rolls:  # a dozen rolls about the view axis at most
         turn = np.eye(4)
         turn[:3, :3] = pin.utils.rotate("z", math.radians(roll))
@@ -225,16 +238,20 @@ def reach(viewpoint: Viewpoint, settings: RobotSettings | None = None, mesh=None
         for s in solutions:  # which joints no whole turn brings inside its limits
             shifted = s[:, None] + turns[None, :]
             violated += ~((shifted >= low[:, None]) & (shifted <= high[:, None])).any(axis=1)
+        regular = [q for q in inside if abs(math.degrees(q[4])) >= settings.wrist_singular_deg]
+        wrist_singular |= len(regular) < len(inside)
+        inside = regular
         if inside:
             margins = [float(np.degrees(np.minimum(q - low, high - q).min())) for q in inside]
             best = int(np.argmax(margins))
-            chosen = inside[best]
-            reason = "ok" if abs(math.degrees(chosen[4])) > 1.0 else "ok, near a wrist singularity"
-            return Reach(True, np.round(np.degrees(chosen), 4).tolist(),
+            return Reach(True, np.round(np.degrees(inside[best]), 4).tolist(),
                          [np.round(np.degrees(q), 4).tolist() for q in inside], roll,
-                         round(margins[best], 3), reason)
+                         round(margins[best], 3), "ok")
     if not any_solution:
         return Reach(False, None, [], 0.0, None, "beyond reach")
+    if wrist_singular:
+        return Reach(False, None, [], 0.0, None, "wrist singularity (joint 5 within "
+                     f"{settings.wrist_singular_deg:g}° of 0)")
     return Reach(False, None, [], 0.0, None, f"joint limit of joint {int(np.argmax(violated)) + 1}")
 
 

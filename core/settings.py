@@ -43,7 +43,7 @@ def setting(default, unit: str, meaning: str, *, choices: tuple | None = None):
     Parameters
     ----------
     default
-        The default value (float, int, str or a pair of numbers).
+        The default value (float, int, str or a tuple of numbers, written AxB or AxBxC).
     unit : str
         Unit shown to the user ("mm", "deg", "px", "" for none).
     meaning : str
@@ -63,7 +63,7 @@ def need(ok: bool, message: str) -> None:
 
 
 def need_finite(obj, section: str) -> None:
-    """Every number (and pair of numbers) of a settings dataclass must be finite."""
+    """Every number (and tuple of numbers) of a settings dataclass must be finite."""
     for f in dataclasses.fields(obj):
         value = getattr(obj, f.name)
         for v in value if isinstance(value, tuple) else (value,):
@@ -109,7 +109,7 @@ def declarations() -> dict[str, Declaration]:
 
 
 def format_value(value) -> str:
-    """A setting's value as the user types it (pairs as ``AxB``)."""
+    """A setting's value as the user types it (tuples as ``AxB`` or ``AxBxC``)."""
     if isinstance(value, tuple):
         return "x".join(format_value(v) for v in value)
     if isinstance(value, float):
@@ -140,13 +140,15 @@ def coerce(decl: Declaration, value):
     """
     kind = decl.kind
     if typing.get_origin(kind) is tuple:
-        item = typing.get_args(kind)[0]
+        items = typing.get_args(kind)
         parts = value if isinstance(value, (list, tuple)) else str(value).lower().replace(
             "×", "x").replace(",", "x").split("x")
-        if len(parts) != 2:
-            raise InputError(f"{decl.name} takes two numbers written AxB, e.g. "
+        if len(parts) != len(items):
+            count = {2: "two", 3: "three"}.get(len(items), str(len(items)))
+            raise InputError(f"{decl.name} takes {count} numbers written "
+                             f"{'x'.join('ABC'[:len(items)])}, e.g. "
                              f"{decl.name}={format_value(decl.default)} (got {value!r})")
-        return tuple(_parse_number(p, item, decl.name) for p in parts)
+        return tuple(_parse_number(p, t, decl.name) for p, t in zip(parts, items))
     if kind is str:
         text = str(value)
         if decl.choices and text not in decl.choices:

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from core.robot import (DH, NAMED_DEG, RobotSettings, flange_pose, inverse_kinematics, model,
-                        reach, tour)
+                        reach, tool_transform, tour)
 from core.viewpoint import looking_at
 
 
@@ -60,20 +60,39 @@ def test_a_reachable_viewpoint_reports_joints_inside_the_limits_and_the_pose():
     q = np.radians(result.joints_deg)
     assert np.all(q >= m.lowerPositionLimit - 1e-9) and np.all(q <= m.upperPositionLimit + 1e-9)
     flange = flange_pose(q)
-    camera = flange[:3, :3] @ [0, 0, RobotSettings().tool_z_mm / 1000] + flange[:3, 3]
+    camera = flange[:3, :3] @ [0, 0, RobotSettings().tool_xyz_mm[2] / 1000] + flange[:3, 3]
     np.testing.assert_allclose(camera * 1000, view.position, atol=1e-3)
     np.testing.assert_allclose(flange[:3, 2], view.direction, atol=1e-6)
 
 
-def test_a_pose_needing_joint_5_past_its_limit_names_that_joint():
-    # joint 5 at 130° (limit ±100°); every arm configuration for this pose has |q5| > 100°
-    q = np.radians([0, 60, -90, 0, 130, 0])
+def test_a_general_tool_transform_puts_the_camera_at_the_viewpoint():
+    settings = RobotSettings(tool_xyz_mm=(40.0, -20.0, 180.0), tool_rpy_deg=(10.0, -15.0, 30.0))
+    view = looking_at([500.0, 100.0, -400.0], [0, 0, -1], 600.0)
+    result = reach(view, settings)
+    assert result.reachable
+    tool = tool_transform(settings)
+    np.testing.assert_allclose(tool[:3, :3] @ tool[:3, :3].T, np.eye(3), atol=1e-12)
+    flange = flange_pose(np.radians(result.joints_deg))
+    flange[:3, 3] *= 1000
+    sensor = flange @ tool
+    np.testing.assert_allclose(sensor[:3, 3], view.position, atol=1e-3)
+    # joints_deg is rounded to 1e-4° (1.7e-6 rad), hence 1e-5 on the axis
+    np.testing.assert_allclose(sensor[:3, 2], view.direction, atol=1e-5)  # optical axis
+
+
+def test_a_pose_whose_every_configuration_has_joint_5_near_zero_is_a_wrist_singularity():
+    # within the limits this flange pose has three configurations, |q5| = 0.5°, 12.3°, 12.3°
+    # (the fourth needs q1 = 167°); the roll about the view axis turns only joint 6
+    q = np.radians([20, 60, -100, 30, 0.5, 40])
     flange = flange_pose(q)
     camera = flange[:3, :3] @ [0, 0, 0.15] + flange[:3, 3]
     view = looking_at(camera * 1000 + flange[:3, 2] * 600, flange[:3, 2], 600.0,
                       up=-flange[:3, 1])
-    result = reach(view, RobotSettings(roll_step_deg=180.0))  # no free roll to escape by
-    assert not result.reachable and result.reason == "joint limit of joint 5"
+    assert reach(view).reachable  # the default 2° spares the two 12.3° configurations
+    result = reach(view, RobotSettings(wrist_singular_deg=15.0))
+    assert not result.reachable and result.reason == "wrist singularity (joint 5 within 15° of 0)"
+    lone = reach(view, RobotSettings(wrist_singular_deg=1.0))
+    assert lone.reachable and all(abs(s[4]) >= 1.0 for s in lone.solutions_deg)
 
 
 @pytest.mark.parametrize("name", ["pillar", "step_block", "glossy_dome", "two_tone_plate"])

@@ -30,6 +30,7 @@ def test_assignments_are_typed_by_their_declaration():
     ("tc.standoff_mm=far", "must be a number"),
     ("loop.max_iter=2.5", "whole number"),
     ("tc.fov_mm=300", "two numbers"),
+    ("robot.tool_xyz_mm=0x150", "three numbers"),
     ("tc.standoff_mm", "key=value"),
     ("tc.standoff_mm=inf", "finite"),
 ])
