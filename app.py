@@ -4,4 +4,7 @@ import streamlit as st
 
 st.set_page_config(page_title="Feedback sensor planning", layout="wide")
 st.navigation([st.Page("pages/part.py", title="Part", default=True),
-               st.Page("pages/plan.py", title="Feedback loop")]).run()
+               st.Page("pages/sensor.py", title="Sensor and TC", url_path="sensor"),
+               st.Page("pages/plan.py", title="Feedback planning", url_path="plan"),
+               st.Page("pages/error_map.py", title="Error map", url_path="error-map"),
+               st.Page("pages/theory.py", title="How it works", url_path="how-it-works")]).run()

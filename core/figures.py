@@ -8,28 +8,48 @@ import plotly.graph_objects as go
 MAX_BROWSER_TRIANGLES = 200_000  # beyond this the figure JSON grows past ~10 MB
 
 
-def part_figure(part, color: str = "#8fa8c8", title: str | None = None) -> go.Figure:
-    """One merged ``Mesh3d`` of the part M in its own frame (mm), flat shaded.
+PATCH_COLOURS = ("#8fa8c8", "#e3a66b", "#8cc084", "#c98bb9", "#d9cf6a", "#7fc4c4", "#c97f7f",
+                 "#a3a3d9", "#b5a58a", "#9ec27a")
 
-    Meshes above ``MAX_BROWSER_TRIANGLES`` are decimated for display only.
-    """
-    mesh = part.mesh
+
+def _mesh_trace(mesh, name: str, color: str = "#b0bec5", facecolor=None, opacity: float = 1.0,
+                hover: bool = False) -> go.Mesh3d:
+    """One flat-shaded ``Mesh3d`` of a trimesh (mm), decimated above MAX_BROWSER_TRIANGLES."""
     if len(mesh.faces) > MAX_BROWSER_TRIANGLES:
         mesh = mesh.simplify_quadric_decimation(face_count=MAX_BROWSER_TRIANGLES)
+        facecolor = None  # the decimated faces no longer match the labels
     x, y, z = np.asarray(mesh.vertices, float).T
     i, j, k = np.asarray(mesh.faces).T
-    trace = go.Mesh3d(x=x, y=y, z=z, i=i, j=j, k=k, color=color, flatshading=True,
-                      lighting={"ambient": 0.45, "diffuse": 0.8, "specular": 0.2,
-                                "facenormalsepsilon": 0, "vertexnormalsepsilon": 0},
-                      lightposition={"x": 1000, "y": 500, "z": 2000}, name=part.name,
-                      hovertemplate="x %{x:.1f} mm<br>y %{y:.1f} mm<br>z %{z:.1f} mm<extra></extra>")
-    fig = go.Figure(trace)
+    return go.Mesh3d(
+        x=x, y=y, z=z, i=i, j=j, k=k, color=None if facecolor is not None else color,
+        facecolor=facecolor, flatshading=True, opacity=opacity, name=name,
+        lighting={"ambient": 0.45, "diffuse": 0.8, "specular": 0.2, "facenormalsepsilon": 0,
+                  "vertexnormalsepsilon": 0},
+        lightposition={"x": 1000, "y": 500, "z": 2000},
+        hovertemplate="x %{x:.1f} mm<br>y %{y:.1f} mm<br>z %{z:.1f} mm<extra></extra>"
+        if hover else None, hoverinfo=None if hover else "skip")
+
+
+def _scene_layout(fig: go.Figure, height: int = 560, title: str | None = None) -> go.Figure:
     fig.update_layout(
-        title=title, margin={"l": 0, "r": 0, "t": 30 if title else 0, "b": 0}, height=520,
+        title=title, margin={"l": 0, "r": 0, "t": 30 if title else 0, "b": 0}, height=height,
+        legend={"itemsizing": "constant"},
         scene={"aspectmode": "data", "xaxis_title": "x (mm)", "yaxis_title": "y (mm)",
-               "zaxis_title": "z (mm)", "camera": {"eye": {"x": 1.7, "y": -1.7, "z": 1.2}}},
-    )
+               "zaxis_title": "z (mm)", "camera": {"eye": {"x": 1.5, "y": -1.5, "z": 1.1}}})
     return fig
+
+
+def part_figure(part, patches=None, title: str | None = None) -> go.Figure:
+    """The part M in its own frame (mm), flat shaded; with ``patches`` (lists of face indices,
+    :func:`core.planning.patches.segment`) each normal patch in its own colour."""
+    facecolor = None
+    if patches is not None:
+        label = np.zeros(len(part.mesh.faces), int)
+        for n, faces in enumerate(patches):
+            label[faces] = n
+        facecolor = np.array(PATCH_COLOURS)[label % len(PATCH_COLOURS)]
+    fig = go.Figure(_mesh_trace(part.mesh, part.name, "#8fa8c8", facecolor, hover=True))
+    return _scene_layout(fig, 520, title)
 
 
 CAUSE_COLOURS = {"initial": "#2e7d32", "shadow": "#3f51b5", "reflection": "#f9a825",
@@ -38,31 +58,91 @@ HOLE_COLOURS = {"shadow": "#3f51b5", "reflection": "#f9a825", "inaccuracy": "#c2
                 "uncovered": "#ef6c00"}
 
 
-def plan_figure(mesh, viewpoints, surf=None, evaluation=None, axis_mm: float = 80.0):
-    """The placed part, each viewpoint as a line along its view colour-coded by cause, and
-    (with an evaluation) the holes' samples coloured by cause. Base frame, mm."""
-    x, y, z = np.asarray(mesh.vertices, float).T
-    i, j, k = np.asarray(mesh.faces).T
-    traces = [go.Mesh3d(x=x, y=y, z=z, i=i, j=j, k=k, color="#b0bec5", flatshading=True,
-                        opacity=1.0, name="M", hoverinfo="skip",
-                        lighting={"ambient": 0.5, "diffuse": 0.8, "facenormalsepsilon": 0,
-                                  "vertexnormalsepsilon": 0})]
+def frustum_lines(viewpoints, fov_mm) -> np.ndarray:
+    """(9·m, 3) float: each viewpoint's viewing pyramid, apex at the camera, base the L×W field
+    at its standoff, as line segments separated by NaN rows (mm)."""
+    from core.viewpoint import sensor_frame
+
+    half = np.array([[1, 1], [1, -1], [-1, -1], [-1, 1]]) * np.asarray(fov_mm) / 2
+    lines = []
+    for v in viewpoints:  # a few dozen viewpoints
+        frame = sensor_frame(v)
+        corners = (frame[:3, 3] + v.standoff_mm * frame[:3, 2]
+                   + half[:, :1] * frame[:3, 0] + half[:, 1:] * frame[:3, 1])
+        apex = frame[:3, 3]
+        path = [apex, corners[0], corners[1], apex, corners[2], corners[3], apex, corners[0],
+                corners[3], corners[2], corners[1]]
+        lines += path + [np.full(3, np.nan)]
+    return np.array(lines) if lines else np.zeros((0, 3))
+
+
+def _line_trace(points, colour: str, name: str, width: float = 3, dash: str = "solid",
+                legend: bool = True) -> go.Scatter3d:
+    return go.Scatter3d(x=points[:, 0], y=points[:, 1], z=points[:, 2], mode="lines",
+                        line={"color": colour, "width": width, "dash": dash}, name=name,
+                        hoverinfo="skip", showlegend=legend)
+
+
+def points_trace(points, colour="#37474f", name: str = "Pc (measured)", max_points: int = 80_000,
+                 size: float = 1.2, **marker) -> go.Scatter3d:
+    """A point cloud (n, 3) mm as markers, evenly decimated to ``max_points`` for the browser."""
+    points = np.asarray(points, float)
+    step = max(1, int(np.ceil(len(points) / max_points)))
+    p = points[::step]
+    if not isinstance(colour, str):
+        colour = np.asarray(colour)[::step]
+    return go.Scatter3d(x=p[:, 0], y=p[:, 1], z=p[:, 2], mode="markers", name=name,
+                        marker={"size": size, "color": colour, **marker}, hoverinfo="skip")
+
+
+def plan_figure(mesh, viewpoints, surf=None, evaluation=None, fov_mm=(320.0, 256.0),
+                reaches=None, cloud=None, selected: int | None = None) -> go.Figure:
+    """The placed part M, each viewpoint's frustum colour-coded by cause (unreachable ones
+    crossed in red), the measured cloud, and (with an evaluation) the holes' samples coloured
+    by defect type. Base frame, mm.
+
+    Parameters
+    ----------
+    mesh : trimesh.Trimesh
+    viewpoints : list of Viewpoint
+    surf, evaluation : Surface and Evaluation, optional
+        Λ's holes and the inaccuracy map IA, drawn on the surface samples.
+    fov_mm : (2,) float
+        L×W of the frustums' base.
+    reaches : list of Reach, optional
+        One per viewpoint: unreachable ones are marked.
+    cloud : (n, 3) float, optional
+        Pc, decimated for display.
+    selected : int, optional
+        Id of a viewpoint to draw bold.
+    """
+    traces = [_mesh_trace(mesh, "M")]
+    if cloud is not None and len(cloud):
+        traces.append(points_trace(cloud))
     for cause, colour in CAUSE_COLOURS.items():
         chosen = [v for v in viewpoints if v.cause == cause]
         if not chosen:
             continue
+        traces.append(_line_trace(frustum_lines(chosen, fov_mm), colour, f"V: {cause}"))
         start = np.array([v.position for v in chosen])
-        end = start + axis_mm * np.array([v.direction for v in chosen])
-        line = np.full((3 * len(chosen), 3), np.nan)
-        line[0::3], line[1::3] = start, end
-        traces.append(go.Scatter3d(x=line[:, 0], y=line[:, 1], z=line[:, 2], mode="lines",
-                                   line={"color": colour, "width": 5}, name=f"V: {cause}",
-                                   hoverinfo="skip"))
         traces.append(go.Scatter3d(
             x=start[:, 0], y=start[:, 1], z=start[:, 2], mode="markers",
             marker={"size": 4, "color": colour}, showlegend=False,
             text=[f"#{v.id} k={v.k} {v.cause}, {v.shots} shot(s)" for v in chosen],
             hovertemplate="%{text}<extra></extra>"))
+    if reaches is not None:
+        lost = [(v, r) for v, r in zip(viewpoints, reaches) if not r.reachable]
+        if lost:
+            p = np.array([v.position for v, _ in lost])
+            traces.append(go.Scatter3d(
+                x=p[:, 0], y=p[:, 1], z=p[:, 2], mode="markers", name="unreachable (PUMA 560)",
+                marker={"size": 9, "color": "#d50000", "symbol": "x"},
+                text=[f"#{v.id}: {r.reason}" for v, r in lost],
+                hovertemplate="%{text}<extra></extra>"))
+    chosen = [v for v in viewpoints if v.id == selected]
+    if chosen:
+        traces.append(_line_trace(frustum_lines(chosen, fov_mm), "#000000",
+                                  f"selected #{selected}", width=7))
     if evaluation is not None and surf is not None:
         for hole_cause, colour in HOLE_COLOURS.items():
             index = [h.samples for h in evaluation.holes if h.cause == hole_cause]
@@ -70,15 +150,93 @@ def plan_figure(mesh, viewpoints, surf=None, evaluation=None, axis_mm: float = 8
                 index.append(np.flatnonzero(evaluation.inaccurate))
             index = np.concatenate(index) if index else np.array([], int)
             if len(index):
-                p = surf.points[index]
-                traces.append(go.Scatter3d(x=p[:, 0], y=p[:, 1], z=p[:, 2], mode="markers",
-                                           marker={"size": 2, "color": colour},
-                                           name=f"hole: {hole_cause}", hoverinfo="skip"))
-    fig = go.Figure(traces)
-    fig.update_layout(margin={"l": 0, "r": 0, "t": 0, "b": 0}, height=560,
-                      legend={"itemsizing": "constant"},
-                      scene={"aspectmode": "data", "xaxis_title": "x (mm)",
-                             "yaxis_title": "y (mm)", "zaxis_title": "z (mm)"})
+                traces.append(points_trace(surf.points[index], colour, f"hole: {hole_cause}",
+                                           size=3))
+    return _scene_layout(go.Figure(traces))
+
+
+def robot_figure(mesh, viewpoint, joints_deg, settings, fov_mm=(320.0, 256.0)) -> go.Figure:
+    """The PUMA 560 at ``joints_deg`` holding the sensor box at ``viewpoint`` over the placed
+    part: links as a chain through the joint origins, the sensor body, its frustum (mm). With
+    ``viewpoint`` None, the arm alone; with ``joints_deg`` None, the sensor alone."""
+    import trimesh
+
+    from core.robot import arm_points, sensor_box
+
+    traces = [_mesh_trace(mesh, "M")]
+    floor = float(mesh.bounds[0, 2])
+    traces.append(_line_trace(np.array([[0, 0, floor], [0, 0, 0]]), "#78909c",
+                              "pedestal (drawn, not modelled)", width=14))
+    if joints_deg is not None:
+        arm = arm_points(joints_deg)
+        traces.append(go.Scatter3d(x=arm[:, 0], y=arm[:, 1], z=arm[:, 2], mode="lines+markers",
+                                   line={"color": "#ff8f00", "width": 12},
+                                   marker={"size": 5, "color": "#263238"}, name="PUMA 560",
+                                   text=["joint 1", "joint 2", "joint 3", "joint 4", "joint 5",
+                                         "joint 6", "flange"],
+                                   hovertemplate="%{text}<extra></extra>"))
+    if viewpoint is not None:
+        extents, pose = sensor_box(viewpoint, settings)
+        box = trimesh.creation.box(extents=extents, transform=pose)
+        traces.append(_mesh_trace(box, "sensor body", "#455a64", opacity=0.6))
+        traces.append(_line_trace(frustum_lines([viewpoint], fov_mm), "#000000",
+                                  "field of view"))
+    return _scene_layout(go.Figure(traces), 560)
+
+
+def preview_figure(mesh, scan, fov_mm) -> go.Figure:
+    """One measurement in 3D: M, the measured points coloured by their σ (mm) and the
+    sensor's frustum."""
+    traces = [_mesh_trace(mesh, "M")]
+    if len(scan.points):
+        traces.append(points_trace(scan.points, scan.sigma_mm, "points (colour: σ)",
+                                   colorscale="Viridis", showscale=True,
+                                   colorbar={"title": "σ (mm)", "len": 0.6}))
+    traces.append(_line_trace(frustum_lines([scan.viewpoint], fov_mm), "#000000", "frustum"))
+    return _scene_layout(go.Figure(traces), 520)
+
+
+def error_map_figure(mesh, emap, tolerance_mm: float, go_no_go: bool = False,
+                     worst=None, max_points: int = 150_000) -> go.Figure:
+    """E (Eqn 2.16) in 3D: M in grey where there is no data, each point coloured by its
+    deviation over ±2 tolerances (RdBu, red proud) or Go/No-Go, worst spots labelled. mm."""
+    d = emap.distance_mm
+    traces = [_mesh_trace(mesh, "M (grey: no data)", "#bdbdbd")]
+    if go_no_go:
+        state = np.sign(d) * (np.abs(d) > tolerance_mm)  # -1 sunk, 0 within, +1 proud
+        traces.append(points_trace(
+            emap.points, state, f"points (Go/No-Go ±{tolerance_mm:g} mm)", max_points, 1.6,
+            colorscale=[[0, "#1f77b4"], [0.33, "#1f77b4"], [0.33, "#2ca02c"], [0.67, "#2ca02c"],
+                        [0.67, "#d62728"], [1, "#d62728"]], cmin=-1.5, cmax=1.5,
+            showscale=True, colorbar={"title": "", "tickvals": [-1, 0, 1], "len": 0.5,
+                                      "ticktext": ["sunk", "within", "proud"]}))
+    else:
+        traces.append(points_trace(
+            emap.points, d, "points (colour: deviation)", max_points, 1.6, colorscale="RdBu",
+            reversescale=True, cmin=-2 * tolerance_mm, cmax=2 * tolerance_mm, showscale=True,
+            colorbar={"title": "deviation (mm)", "len": 0.7}))
+    if worst:
+        p = np.array([w["position_mm"] for w in worst])
+        traces.append(go.Scatter3d(x=p[:, 0], y=p[:, 1], z=p[:, 2], mode="markers+text",
+                                   marker={"size": 5, "color": "black"}, name="worst deviations",
+                                   text=[f"{w['deviation_mm']:+.3f} mm" for w in worst],
+                                   textposition="top center", hoverinfo="text"))
+    return _scene_layout(go.Figure(traces), 620)
+
+
+def histogram_figure(histogram: dict, tolerance_mm: float) -> go.Figure:
+    """The deviations' histogram (:meth:`ErrorMap.histogram`), bins outside ± tolerance red."""
+    edges = np.asarray(histogram["edges_mm"])
+    centre = (edges[:-1] + edges[1:]) / 2
+    colour = np.where(np.abs(centre) > tolerance_mm, "#d62728", "#2ca02c")
+    fig = go.Figure(go.Bar(x=centre, y=histogram["counts"], width=np.diff(edges),
+                           marker_color=colour, name="points",
+                           hovertemplate="%{x:.3f} mm: %{y:,}<extra></extra>"))
+    for x in (-tolerance_mm, tolerance_mm):
+        fig.add_vline(x=x, line={"color": "grey", "dash": "dash"})
+    fig.update_layout(height=300, margin={"l": 10, "r": 10, "t": 10, "b": 10},
+                      xaxis_title="deviation D(p, M) (mm; end bins hold the rest)",
+                      yaxis_title="points", bargap=0)
     return fig
 
 

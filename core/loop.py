@@ -20,7 +20,7 @@ from core.planning.coverage import measurable, surface
 from core.planning.feedback import feedback_viewpoints
 from core.planning.initial import initial_viewpoints
 from core.planning.setcover import candidates
-from core.robot import reach
+from core.robot import Reach, reach
 from core.scanner import build_world_scene, measure
 from core.settings import setting
 
@@ -100,6 +100,8 @@ class FeedbackLoop:
 
     def __init__(self, part, world=None, values: dict | None = None, seed: int = 0):
         values = values or {}
+        self.values = dict(values)  # the settings this plan was made with
+        self.seed = seed
         self.tc = registry.build("tc", values)
         self.sensor = registry.build("sensor", values)
         self.material = registry.build("material", values)
@@ -112,6 +114,7 @@ class FeedbackLoop:
         # the world, for Γ only; everything else below is the planner's own knowledge
         self._world = build_world_scene(part, world, world_settings, self.material)
         self.surf = surface(part, self.plan.fixture_z(part), self.plan.coverage_spacing_mm, seed)
+        self._reaches: dict = {}
         self.viewpoints, _ = initial_viewpoints(self.surf, self.tc, self.plan, self.sensor,
                                                 self.material, self.reachable)
         if not self.viewpoints:
@@ -122,6 +125,7 @@ class FeedbackLoop:
         self.scans = []
         self.records: list[IterationRecord] = []
         self.evaluation = None
+        self.evaluations: list = []  # Λ's result at every k, to look back at
         self.stop: dict | None = None
         self._pending = list(self.viewpoints)
         self._rng = np.random.default_rng(seed)
@@ -130,9 +134,25 @@ class FeedbackLoop:
         self._graph = sample_graph(self.surf, 2.0 * spacing)
         self._fused: dict = {}  # each scan's share of the fused surface, computed once
 
+    def reach(self, viewpoint) -> Reach:
+        """The PUMA 560's reach of ``viewpoint`` with its sensor, computed once per pose."""
+        key = (*viewpoint.position, *viewpoint.direction, *viewpoint.up)
+        if key not in self._reaches:
+            self._reaches[key] = reach(viewpoint, self.robot, self.surf.mesh)
+        return self._reaches[key]
+
     def reachable(self, viewpoint) -> bool:
         """Whether the PUMA 560 can put the sensor at ``viewpoint`` (the planner prefers so)."""
-        return reach(viewpoint, self.robot, self.surf.mesh).reachable
+        return self.reach(viewpoint).reachable
+
+    def viewpoints_at(self, k: int) -> list:
+        """The viewpoints scanned by iteration ``k`` (V0 ∪ V1 ∪ … ∪ Vk)."""
+        return [v for v in self.viewpoints[:len(self.scans)] if v.k <= k]
+
+    def cloud_at(self, k: int) -> np.ndarray:
+        """(n, 3) float: Pc as it stood at iteration ``k`` (mm, base frame)."""
+        scans = [s for s in self.scans if s.viewpoint.k <= k]
+        return np.concatenate([s.points for s in scans]) if scans else np.zeros((0, 3))
 
     def _measurable(self) -> np.ndarray:
         """Samples some admissible viewpoint could measure: V0's and the set-cover candidates'
@@ -166,6 +186,7 @@ class FeedbackLoop:
                                    cache=self._fused)
         t2 = time.perf_counter()
         ev = self.evaluation
+        self.evaluations.append(ev)
         if ev.q < loop.q_tol:
             self.stop = {"reason": "converged", "k": k}
         elif k >= loop.max_iter:

@@ -185,23 +185,39 @@ def _part_model(vertices: bytes, faces: bytes) -> coal.BVHModelOBBRSS:
     return model
 
 
-def sensor_collides(viewpoint: Viewpoint, mesh, settings: RobotSettings | None = None) -> bool:
-    """Whether the sensor body and flange, as a box from the camera back to the flange,
-    intersect the part (coal, the collision library that ships with Pinocchio). mm."""
+def sensor_box(viewpoint: Viewpoint, settings: RobotSettings | None = None):
+    """The sensor body as a box from the camera back to the flange, centred on the baseline's
+    middle: its extents (3,) mm and its base-from-box pose (4, 4), mm."""
     settings = settings or RobotSettings()
-    part = _part_model(np.ascontiguousarray(mesh.vertices, float).tobytes(),
-                       np.ascontiguousarray(mesh.faces, np.int64).tobytes())
     length, height = settings.sensor_box_mm
     flange = np.linalg.inv(tool_transform(settings))[:3, 3]  # the flange in the sensor frame
     depth = max(-flange[2], 1.0)
-    body = coal.Box(length, height, depth)
     pose = sensor_frame(viewpoint)
-    # the box spans from the camera back to the flange, centred on the baseline's middle
-    centre = pose[:3, :3] @ [length / 2 - 45.0, 0.0, -depth / 2] + pose[:3, 3]
+    pose[:3, 3] = pose[:3, :3] @ [length / 2 - 45.0, 0.0, -depth / 2] + pose[:3, 3]
+    return np.array([length, height, depth]), pose
+
+
+def sensor_collides(viewpoint: Viewpoint, mesh, settings: RobotSettings | None = None) -> bool:
+    """Whether the sensor body and flange (:func:`sensor_box`) intersect the part (coal, the
+    collision library that ships with Pinocchio). mm."""
+    part = _part_model(np.ascontiguousarray(mesh.vertices, float).tobytes(),
+                       np.ascontiguousarray(mesh.faces, np.int64).tobytes())
+    extents, pose = sensor_box(viewpoint, settings)
     request, result = coal.CollisionRequest(), coal.CollisionResult()
-    coal.collide(body, coal.Transform3s(pose[:3, :3], centre), part, coal.Transform3s(),
-                 request, result)
+    coal.collide(coal.Box(*extents), coal.Transform3s(pose[:3, :3], pose[:3, 3]), part,
+                 coal.Transform3s(), request, result)
     return result.isCollision()
+
+
+def arm_points(joints_deg) -> np.ndarray:
+    """(7, 3) float: the origins of joint frames 1-6 and of the flange at ``joints_deg`` (6,),
+    in the base frame (mm), for drawing the arm as a chain of links (joints 1 and 2 sit at
+    the shoulder, the base origin; 4-6 and the flange at the wrist centre)."""
+    m, frame = model()
+    data = m.createData()
+    pin.framesForwardKinematics(m, data, np.radians(np.asarray(joints_deg, float)))
+    origins = [data.oMi[j].translation for j in range(1, 7)] + [data.oMf[frame].translation]
+    return np.array(origins) * 1000.0
 
 
 def reach(viewpoint: Viewpoint, settings: RobotSettings | None = None, mesh=None) -> Reach:

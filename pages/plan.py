@@ -1,77 +1,102 @@
-"""Feedback loop page: plan V0 with f0, then step Γ, Λ and g_k until the switch K closes."""
+"""Feedback planning page: plan V0 with f0, step Γ, Λ and g_k until the switch K closes, look
+back at any iteration, and check each viewpoint's reach on the PUMA 560."""
 
+import numpy as np
 import pandas as pd
 import streamlit as st
 
-from core import settings
 from core.errors import InputError
-from core.figures import convergence_figure, plan_figure
+from core.figures import convergence_figure, plan_figure, robot_figure
 from core.loop import FeedbackLoop
-from core.samples import load_sample
+from pages import common
 
-st.title("Feedback loop: V = f0(M, TC) ∪ g_k(I)")
-
-if "part" not in st.session_state:  # opened directly: start on the first sample part
-    st.session_state["part"], st.session_state["world"] = load_sample("pillar")
-part, world = st.session_state["part"], st.session_state.get("world")
-st.caption(f"Part **{part.name}** ({part.n_triangles:,} triangles); choose another on the "
-           "Part page. The planner sees only M, TC and the nominal material; Γ measures the "
-           "simulated as-built part" + ("." if world else " (here: the CAD surface itself)."))
+st.title("Feedback planning: V = f0(M, TC) ∪ g_k(I)")
+part, world, key = common.current()
 
 with st.sidebar:
-    resolution = st.selectbox("Camera resolution ρ", ["320x256", "640x512", "1280x1024"],
-                              index=1, key="plan_resolution")
-    standoff = st.number_input("Standoff S (mm)", value=600.0, step=10.0, key="plan_standoff")
-    q_tol = st.number_input("Q tolerance", value=0.025, step=0.005, format="%.3f",
-                            key="plan_q_tol")
-    max_iter = st.number_input("k_max", value=10, min_value=0, max_value=100, step=1,
-                               key="plan_max_iter")
-    seed = st.number_input("Seed", value=0, min_value=0, step=1, key="plan_seed")
+    st.subheader("Loop settings")
+    q_tol = common.number("loop.q_tol", "Q tolerance", step=0.005, format="%.3f")
+    w = common.number("loop.w", "w (mm): weight of u_k", step=0.5)
+    max_iter = common.number("loop.max_iter", "k_max", step=1, min_value=0, max_value=100)
+    common.propose({"loop.q_tol": q_tol, "loop.w": w, "loop.max_iter": int(max_iter)},
+                   sections=("loop",))
+    st.session_state["seed"] = int(st.number_input(
+        "Seed", value=common.seed(), min_value=0, step=1, key="w:seed",
+        help="seed of the simulated noise and robot pose error: same seed, same run"))
+    st.caption("TC and the material are on the Sensor page.")
 
-columns = st.columns(3)
-if columns[0].button("Plan V0 (f0)", type="primary", key="start"):
+buttons = st.columns(4)
+if buttons[0].button("Plan V0 (f0)", type="primary", key="start",
+                     help="place the initial viewpoints with the current settings"):
     try:
-        values = settings.parse_assignments([
-            f"tc.resolution_px={resolution}", f"tc.standoff_mm={standoff}",
-            f"loop.q_tol={q_tol}", f"loop.max_iter={int(max_iter)}"])
         with st.spinner("f0 and the measurable surface..."):
-            st.session_state["loop"] = FeedbackLoop(part, world, values, seed=int(seed))
+            st.session_state["loop"] = FeedbackLoop(part, world, dict(common.values()),
+                                                    seed=common.seed())
     except InputError as exc:
         st.error(str(exc))
+if buttons[3].button("Reset", key="reset", help="drop this session's plan"):
+    st.session_state.pop("loop", None)
 
-loop = st.session_state.get("loop")
-if loop is None or loop.part is not part:
-    st.info("Press **Plan V0 (f0)** to place the initial viewpoints, then step the loop.")
+try:
+    loop, shared = common.the_loop()
+except InputError as exc:
+    st.error(str(exc))
     st.stop()
 
 open_switch = loop.stop is None
-if columns[1].button("Step one iteration", disabled=not open_switch, key="step"):
-    with st.status(f"Iteration k = {len(loop.records)}: Γ, Λ, g_k ...") as status:
-        record = loop.step()
-        status.update(label=f"k = {record.k}: Q = {record.q:.4f}", state="complete")
-if columns[2].button("Run to the switch K", disabled=not open_switch, key="run"):
-    bar = st.progress(0.0, text="running ...")
-    while loop.stop is None:
-        record = loop.step()
-        bar.progress(min(1.0, (record.k + 1) / (loop.settings.max_iter + 1)),
-                     text=f"k = {record.k}: Q = {record.q:.4f}")
-    bar.empty()
+try:
+    if buttons[1].button("Next iteration", disabled=not open_switch, key="step"):
+        with st.status(f"Iteration k = {len(loop.records)}: Γ, Λ, g_k ...") as status:
+            record = loop.step()
+            status.update(label=f"k = {record.k}: Q = {record.q:.4f}", state="complete")
+    if buttons[2].button("Run to convergence", disabled=not open_switch, key="run"):
+        bar = st.progress(0.0, text="running ...")
+        while loop.stop is None:
+            record = loop.step()
+            bar.progress(min(1.0, (record.k + 1) / (loop.settings.max_iter + 1)),
+                         text=f"k = {record.k}: Q = {record.q:.4f}, {record.viewpoints} views")
+        bar.empty()
+except InputError as exc:
+    st.error(str(exc))
 
+if shared:
+    st.info(f"The finished plan of **{part.name}** with the current settings, computed once "
+            "and shared. Press **Plan V0 (f0)** to place V0 yourself and step the loop.")
+changed = common.stale(loop)
+if changed:
+    st.warning("This plan was made before these changed: " + ", ".join(changed) + ". It is "
+               "shown as it was made; press **Plan V0 (f0)** to re-plan with the current "
+               "settings.")
 if loop.stop:
     st.success(f"Switch K closed: **{loop.stop['reason'].replace('_', ' ')}** at k = "
                f"{loop.stop['k']}.")
-metrics = st.columns(4)
-last = loop.records[-1] if loop.records else None
-metrics[0].metric("Viewpoints V", len(loop.viewpoints))
-metrics[1].metric("Q", f"{last.q:.4f}" if last else "–")
-metrics[2].metric("σ (mm)", f"{last.sigma_mm:.4f}" if last else "–")
-metrics[3].metric("Coverage", f"{last.coverage:.3f}" if last else "–",
+
+if loop.records:
+    last = len(loop.records) - 1
+    k = st.slider("Look at iteration k", 0, last, last) if last else 0
+    record, evaluation = loop.records[k], loop.evaluations[k]
+    views, cloud = loop.viewpoints_at(k), loop.cloud_at(k)
+else:
+    k, record, evaluation, views, cloud = 0, None, None, loop.viewpoints, None
+    st.info("V0 is placed; press **Next iteration** to measure it (Γ) and evaluate it (Λ).")
+
+metrics = st.columns(5)
+metrics[0].metric("Viewpoints", len(views))
+metrics[1].metric("Q", f"{record.q:.4f}" if record else "–",
+                  help=f"|w·u_k + j·v_k|; the switch K closes below {loop.settings.q_tol:g}")
+metrics[2].metric("σ (mm)", f"{record.sigma_mm:.4f}" if record else "–")
+metrics[3].metric("Coverage", f"{record.coverage:.3f}" if record else "–",
                   help=f"measurable: {loop.measurable_coverage:.3f} of the CAD area")
+reaches = [loop.reach(v) for v in views]
+metrics[4].metric("PUMA 560 reaches", f"{sum(r.reachable for r in reaches)}/{len(reaches)}")
 
 left, right = st.columns([3, 2])
 with left:
-    st.plotly_chart(plan_figure(loop.surf.mesh, loop.viewpoints, loop.surf, loop.evaluation),
-                    key="plan_3d")
+    st.plotly_chart(plan_figure(loop.surf.mesh, views, loop.surf, evaluation, loop.tc.fov_mm,
+                                reaches, cloud), key="plan_3d")
+    st.caption("Frustums: each viewpoint's field of view at its standoff, coloured by why it "
+               "was planned; red crosses: the PUMA 560 cannot reach it. Dots on the part: "
+               "the holes Λ found at this k, by defect type, and the inaccuracy map IA.")
 with right:
     if loop.records:
         st.plotly_chart(convergence_figure(loop.records, loop.settings.q_tol), key="q_plot")
@@ -79,4 +104,31 @@ with right:
                                "points": r.points, "Q": r.q, "u_k": r.u, "v_k (mm)": r.v_mm,
                                "views": r.viewpoints, "new": r.new_viewpoints}
                               for r in loop.records])
+        st.markdown("**Table 1** (the paper's columns, then Λ's terms)")
         st.dataframe(table, hide_index=True, key="table1")
+
+st.subheader("Viewpoints and their PUMA 560 reach")
+rows = pd.DataFrame([{
+    "id": v.id, "k": v.k, "cause": v.cause, "shots": v.shots,
+    "position (mm)": ", ".join(f"{c:.0f}" for c in v.position),
+    "reachable": r.reachable, "reach": r.reason,
+    "joints (deg)": ", ".join(f"{q:.1f}" for q in r.joints_deg) if r.joints_deg else "",
+    "limit margin (deg)": r.margin_deg, "roll used (deg)": r.roll_deg}
+    for v, r in zip(views, reaches)])
+st.dataframe(rows, hide_index=True, key="viewpoint_table")
+choice = st.selectbox("Show the robot at viewpoint", [v.id for v in views], key="robot_view",
+                      format_func=lambda i: f"#{i}: " + next(
+                          r.reason for v, r in zip(views, reaches) if v.id == i))
+view, result = next((v, r) for v, r in zip(views, reaches) if v.id == choice)
+st.plotly_chart(robot_figure(loop.surf.mesh, view, result.joints_deg, loop.robot, loop.tc.fov_mm),
+                key="robot_3d")
+if result.reachable:
+    st.caption(f"Viewpoint #{view.id}: joints {', '.join(f'{q:.1f}' for q in result.joints_deg)}"
+               f" deg, {result.margin_deg:.1f}° from the nearest joint limit, "
+               f"{result.roll_deg:g}° of free roll about the view axis used; "
+               f"{len(result.solutions_deg)} arm configuration(s) reach it.")
+else:
+    st.caption(f"Viewpoint #{view.id} is not reachable: {result.reason}. The sensor is drawn "
+               "alone; the planner keeps the viewpoint, flagged.")
+cloud_points = 0 if cloud is None else len(cloud)
+st.caption(f"Pc at k = {k}: {cloud_points:,} points (the 3D view shows at most 80,000).")

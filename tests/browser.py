@@ -87,6 +87,20 @@ def wait_until_idle(page, timeout_ms: int = 90_000) -> None:
     page.wait_for_timeout(1500)  # plotly draws its WebGL canvas after the script ends
 
 
+def full_page_shot(page, path) -> None:
+    """A screenshot of the whole page: Streamlit scrolls inside its own container, so the
+    viewport is stretched to the content's height for the shot and put back after."""
+    size = page.viewport_size
+    height = page.evaluate("() => Math.max(...Array.from(document.querySelectorAll("
+                           "'[data-testid=stMain], [data-testid=stAppViewContainer]'), "
+                           "e => e.scrollHeight))")
+    page.set_viewport_size({"width": size["width"], "height": max(size["height"], height)})
+    page.wait_for_timeout(1500)  # plotly redraws its canvases at the new size
+    page.screenshot(path=str(path), full_page=True)
+    page.set_viewport_size(size)
+    page.wait_for_timeout(500)
+
+
 def image_spread(png: bytes) -> float:
     """Standard deviation of the grey levels of a PNG: about 0 for a blank area."""
     grey = np.asarray(Image.open(io.BytesIO(png)).convert("L"), float)

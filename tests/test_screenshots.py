@@ -1,46 +1,60 @@
-"""Screenshot smoke tests: the real server in headless Chromium, the 3D canvas not blank."""
+"""Screenshot smoke tests: the real server in headless Chromium, every page opened straight
+from its URL, the main clicks, no exception box, and no blank 3D canvas."""
 
 import pytest
 
-from tests.browser import SHOTS, app_server, browser_page, image_spread, wait_until_idle
+from tests.browser import (SHOTS, app_server, browser_page, full_page_shot, image_spread,
+                           wait_until_idle)
+
+PAGES = {  # url path -> a text the page must show
+    "": "Part M: the CAD model",
+    "sensor": "One measurement Γ",
+    "plan": "Feedback planning",
+    "error-map": "Error map E",
+    "how-it-works": "How it works",
+}
 
 
 @pytest.fixture(scope="module")
-def page():
+def server():
     with app_server() as url, browser_page() as page:
-        page.goto(url)
-        wait_until_idle(page)
-        yield page
+        yield url, page
 
 
-def test_part_page_draws_the_part_in_3d(page):
+def canvases_drawn(page, name: str) -> list[float]:
+    """The grey-level spread of every plotly WebGL canvas on the page (0 for a blank one)."""
+    canvases = page.locator(".js-plotly-plot .gl-container canvas")
+    return [image_spread(canvases.nth(i).screenshot(path=str(SHOTS / f"{name}_3d_{i}.png")))
+            for i in range(canvases.count())]
+
+
+@pytest.mark.parametrize("path", list(PAGES))
+def test_every_page_opened_by_its_url_shows_real_content(server, path):
+    url, page = server
     SHOTS.mkdir(parents=True, exist_ok=True)
-    page.screenshot(path=str(SHOTS / "part.png"), full_page=True)
-    assert page.get_by_text("Part M and task constraints TC").is_visible()
+    name = path or "part"
+    page.goto(f"{url}/{path}")
+    wait_until_idle(page, timeout_ms=300_000)
+    full_page_shot(page, SHOTS / f"{name}.png")
     assert page.locator("[data-testid='stException']").count() == 0
-    canvas = page.locator(".js-plotly-plot .gl-container canvas").first
-    canvas.wait_for(timeout=30_000)
-    shot = canvas.screenshot(path=str(SHOTS / "part_3d.png"))
-    # a drawn, shaded mesh has many grey levels; a blank WebGL canvas has one
-    assert image_spread(shot) > 5.0
+    assert page.get_by_text(PAGES[path]).first.is_visible()
+    if path != "how-it-works":
+        spreads = canvases_drawn(page, name)
+        # a drawn, shaded mesh has many grey levels; a blank WebGL canvas has one
+        assert spreads and min(spreads) > 5.0, spreads
 
 
-def test_part_page_lists_the_repairs(page):
-    assert page.get_by_text("duplicate vertices merged").first.is_visible()
-    assert page.get_by_text("Focus limits f_d").is_visible()
-
-
-def test_plan_page_draws_viewpoints_and_convergence_after_a_step(page):
-    page.get_by_role("link", name="Feedback loop").click()
-    wait_until_idle(page)
+def test_plan_page_plans_v0_and_steps_in_the_browser(server):
+    url, page = server
+    page.goto(f"{url}/plan")
+    wait_until_idle(page, timeout_ms=300_000)
     page.get_by_role("button", name="Plan V0 (f0)").click()
     wait_until_idle(page)
-    page.get_by_role("button", name="Step one iteration").click()
-    page.wait_for_selector("[data-testid='stDataFrame']", timeout=120_000)
-    wait_until_idle(page)
-    page.screenshot(path=str(SHOTS / "plan.png"), full_page=True)
+    assert page.get_by_text("V0 is placed").first.is_visible()
+    page.get_by_role("button", name="Next iteration").click()
+    wait_until_idle(page, timeout_ms=300_000)
+    full_page_shot(page, SHOTS / "plan_stepped.png")
     assert page.locator("[data-testid='stException']").count() == 0
-    canvas = page.locator(".js-plotly-plot .gl-container canvas").first
-    canvas.wait_for(timeout=30_000)
-    assert image_spread(canvas.screenshot(path=str(SHOTS / "plan_3d.png"))) > 5.0
-    assert page.locator("[data-testid='stDataFrame']").count() == 1
+    assert page.locator("[data-testid='stDataFrame']").count() == 2  # Table 1, viewpoints
+    spreads = canvases_drawn(page, "plan_stepped")
+    assert len(spreads) == 2 and min(spreads) > 5.0, spreads

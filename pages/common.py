@@ -1,0 +1,164 @@
+"""What the pages share: the session's part, its settings, and core results cached by input.
+
+Not a page itself (``app.py`` lists the pages). Each browser session keeps its own part,
+settings and plan in ``st.session_state``; what the caches share between sessions is either
+immutable (parts, world scenes) or finished (a converged plan cannot be stepped), so two
+sessions never see each other's work.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import weakref
+
+import numpy as np
+import streamlit as st
+
+from core import settings
+from core.errors import InputError
+from core.loop import FeedbackLoop
+from core.part import load_part, placement_matrix
+from core.samples import load_sample
+
+DEFAULT_SAMPLE = "pillar"
+# where the app starts (the command line's default resolution is 1280x1024): quick to plan
+APP_DEFAULTS = {"tc.resolution_px": (640, 512)}
+MAX_UPLOAD_MB = 50
+
+
+@st.cache_resource(show_spinner=False)
+def sample(name: str):
+    """(Part, World) of a sample part, loaded once per server."""
+    return load_sample(name)
+
+
+@st.cache_resource(show_spinner=False, max_entries=4)
+def upload(data: bytes, filename: str, units: str | None):
+    """A Part from uploaded bytes, loaded and repaired once per distinct file and unit."""
+    return load_part(data, name=filename.rsplit(".", 1)[0],
+                     file_type=filename.rsplit(".", 1)[-1], units=units)
+
+
+def part_source():
+    """(Part, World or None) as loaded, before the session's placement: the chosen sample, or
+    the uploaded file, or the default sample."""
+    source = st.session_state.get("source", ("sample", DEFAULT_SAMPLE))
+    if source[0] == "sample":
+        return sample(source[1])
+    return upload(*source[1:]), None
+
+
+def part_source_kind() -> str:
+    """"sample" or "upload": where the session's part comes from."""
+    return st.session_state.get("source", ("sample",))[0]
+
+
+def current():
+    """(Part, World or None, key): the session's part at its placement; ``key`` names it for
+    the caches.
+
+    The session's placement (x, y, z in mm, turn about z in degrees) moves the part's own
+    placement: its rotation about x and y is kept, its turn about z and position replaced.
+    """
+    part, world = part_source()
+    placement = st.session_state.get("placement")
+    if placement is not None:
+        own = part.placement
+        turn = np.degrees(np.arctan2(own[1, 0], own[0, 0]))
+        moved = placement_matrix(placement[:3], (0.0, 0.0, placement[3] - turn))
+        moved[:3, :3] = moved[:3, :3] @ own[:3, :3]
+        part = part.with_placement(moved)
+    source = st.session_state.get("source", ("sample", DEFAULT_SAMPLE))
+    name = hashlib.sha1(source[1]).hexdigest() if source[0] == "upload" else source[1]
+    key = (source[0], name, source[-1] if source[0] == "upload" else None,
+           tuple(np.round(part.placement, 9).ravel()))
+    return part, world, key
+
+
+def values() -> dict:
+    """The session's settings by dotted name (the app's starting values for the rest)."""
+    return st.session_state.setdefault("values", dict(APP_DEFAULTS))
+
+
+def value(name: str):
+    """One setting's current value in this session."""
+    return values().get(name, settings.declarations()[name].default)
+
+
+def propose(changes: dict, sections=None) -> bool:
+    """Validate ``changes`` (dotted name -> value) with the rest of the session's settings and
+    keep them if every section builds; otherwise show the error and keep the old values."""
+    trial = {**values(), **changes}
+    try:
+        for section in sections or settings.SECTIONS:
+            settings.build(section, trial)
+    except InputError as exc:
+        st.error(str(exc))
+        return False
+    st.session_state["values"] = trial
+    return True
+
+
+def number(name: str, label: str, container=st, **kwargs):
+    """A number input for one setting, remembering its value across pages; the setting's
+    meaning and dotted name are its help."""
+    decl = settings.declarations()[name]
+    current_value = value(name)
+    return container.number_input(
+        label, value=current_value, key=f"w:{name}",
+        help=f"{decl.meaning} ({decl.unit or 'no unit'}); setting `{name}`", **kwargs)
+
+
+def frozen(mapping: dict) -> tuple:
+    """A hashable form of a settings dict, for cache keys."""
+    return tuple(sorted(mapping.items()))
+
+
+@st.cache_resource(show_spinner=False, max_entries=8)
+def finished_plan(part_key, _part, _world, settings_key: tuple, seed: int) -> FeedbackLoop:
+    """The whole plan (f0, then Γ, Λ, g_k to the switch K) for a part and settings, run once
+    per server. It is finished, so sessions may share it: nothing can step it further."""
+    loop = FeedbackLoop(_part, _world, dict(settings_key), seed=seed)
+    loop.run()
+    return loop
+
+
+def the_loop():
+    """(loop, shared): the session's own plan, else the finished plan of the session's part
+    and settings (computed once with a spinner and cached), so every page opened straight from
+    its URL shows real results."""
+    own = st.session_state.get("loop")
+    if own is not None:
+        return own, False
+    part, world, key = current()
+    with st.spinner(f"Planning {part.name} to the switch K (once; cached for every page)..."):
+        return finished_plan(key, part, world, frozen(values()), seed()), True
+
+
+def seed() -> int:
+    return int(st.session_state.get("seed", 0))
+
+
+def stale(loop) -> list[str]:
+    """The settings (dotted names) and part that changed since ``loop`` was planned."""
+    now = values()
+    names = sorted(n for n in set(now) | set(loop.values)
+                   if now.get(n, settings.declarations()[n].default)
+                   != loop.values.get(n, settings.declarations()[n].default))
+    part, _, _ = current()
+    if loop.part.name != part.name or not np.allclose(loop.part.placement, part.placement):
+        names.append("the part or its placement")
+    if loop.seed != seed():
+        names.append("the seed")
+    return names
+
+
+_MEMO: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
+
+
+def memo(owner, key, compute):
+    """``compute()`` once per ``owner`` object (a plan) and ``key``; forgotten with the owner."""
+    table = _MEMO.setdefault(owner, {})
+    if key not in table:
+        table[key] = compute()
+    return table[key]

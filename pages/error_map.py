@@ -1,0 +1,136 @@
+"""Error map page: E = Δ(M, Pc) (Eqn 2.15-2.16), the measured part coloured by its deviation
+from the CAD model, with the statistics and files an inspector needs."""
+
+import dataclasses
+import tempfile
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import streamlit as st
+import trimesh
+
+from core import settings
+from core.error_map import MapSettings, inspect
+from core.errors import InputError
+from core.export import write_error_map
+from core.figures import error_map_figure, histogram_figure
+from core.planning.patches import segment
+from pages import common
+
+st.title("Error map E = Δ(M, Pc)")
+part, world, key = common.current()
+
+with st.sidebar:
+    st.subheader("Δ settings")
+    registration = st.radio("Registration", ["robot", "icp"], key="w:map.registration",
+                            index=["robot", "icp"].index(common.value("map.registration")),
+                            help=settings.declarations()["map.registration"].meaning)
+    voxel = common.number("map.voxel_mm", "Density voxel (mm)", step=0.25, min_value=0.05)
+    outlier = common.number("map.outlier_mm", "Outlier distance (mm)", step=0.5)
+    common.propose({"map.registration": registration, "map.voxel_mm": voxel,
+                    "map.outlier_mm": outlier}, sections=("map",))
+
+try:
+    loop, shared = common.the_loop()
+except InputError as exc:
+    st.error(str(exc))
+    st.stop()
+if not loop.scans:
+    st.info("This session's plan has measured nothing yet: step it on the Feedback planning "
+            "page (or press Reset there to see the finished plan).")
+    st.stop()
+changed = common.stale(loop)
+st.caption(f"Pc of **{loop.part.name}**: {sum(len(s.points) for s in loop.scans):,} points "
+           f"from {len(loop.scans)} viewpoints, k = 0-{len(loop.records) - 1}"
+           + (" (the shared finished plan)." if shared else " (this session's plan)."))
+if changed:
+    st.warning("The plan was made before these changed: " + ", ".join(changed) + ". The map "
+               "is of the plan as it was made.")
+
+values = common.values()
+map_settings = settings.build("map", values)
+tolerance = st.slider("Tolerance ± (mm)", 0.02, 1.0, float(map_settings.tolerance_mm), 0.01,
+                      key="tolerance")
+go_no_go = st.toggle("Go/No-Go colours", value=map_settings.colours == "go_no_go",
+                     key="go_no_go")
+params = (map_settings.registration, map_settings.voxel_mm, map_settings.outlier_mm)
+try:
+    with st.spinner("Δ: registering Pc onto M, thinning it, distances to M..."):
+        reg, base, outliers = common.memo(
+            loop, ("emap", params),
+            lambda: inspect(loop.surf.mesh, loop.cloud_at(len(loop.records)), map_settings))
+except InputError as exc:
+    st.error(str(exc))
+    st.stop()
+emap = dataclasses.replace(base, tolerance_mm=tolerance)
+summary, worst = emap.summary(), emap.worst()
+
+stats = st.columns(6)
+stats[0].metric("Points", f"{summary['points']:,}")
+stats[1].metric("Mean (mm)", f"{summary['mean_mm']:+.4f}")
+stats[2].metric("Std (mm)", f"{summary['std_mm']:.4f}")
+stats[3].metric("RMS (mm)", f"{summary['rms_mm']:.4f}")
+stats[4].metric(f"Within ±{tolerance:g} mm", f"{summary['within_tolerance']:.1%}")
+if world is not None and loop.part.name == part.name:
+    local = trimesh.transform_points(emap.foot, np.linalg.inv(loop.part.placement))
+    truth = float(np.sqrt(np.mean((emap.distance_mm - world.deviation_at(local)) ** 2)))
+    stats[5].metric("RMS vs truth (mm)", f"{truth:.4f}",
+                    help="against the simulated world's own deviation, which the planner and Δ "
+                         "never see: how right the map is")
+
+left, right = st.columns([3, 2])
+with left:
+    st.plotly_chart(error_map_figure(loop.surf.mesh, emap, tolerance, go_no_go, worst),
+                    key="error_3d")
+    st.caption("Grey: CAD surface with no data. " + (
+        f"Green within ±{tolerance:g} mm, red proud, blue sunk." if go_no_go else
+        f"Red stands proud of M, blue sunk; the scale spans ±{2 * tolerance:g} mm."))
+with right:
+    st.plotly_chart(histogram_figure(emap.histogram(), tolerance), key="histogram")
+    st.markdown(f"min **{summary['min_mm']:+.4f}**, 5 % **{summary['p5_mm']:+.4f}**, median "
+                f"**{summary['median_mm']:+.4f}**, 95 % **{summary['p95_mm']:+.4f}**, max "
+                f"**{summary['max_mm']:+.4f}** mm; {outliers:,} outliers beyond "
+                f"{map_settings.outlier_mm:g} mm dropped.")
+    if np.isfinite(reg.rmse_mm):
+        st.markdown(f"Registration **{reg.method}**: fitness {reg.fitness:.3f}, residual "
+                    f"{reg.rmse_mm:.4f} mm.")
+    else:
+        st.markdown(f"Registration **{reg.method}**: the points stay where the robot's nominal "
+                    "poses put them (choose icp in the sidebar to refine them onto M).")
+    st.markdown("**Worst deviations**")
+    st.dataframe(pd.DataFrame([{"deviation (mm)": w["deviation_mm"],
+                                "x, y, z (mm)": ", ".join(f"{c:.1f}" for c in w["position_mm"])}
+                               for w in worst]), hide_index=True, key="worst")
+
+labels = np.zeros(len(loop.surf.mesh.faces), int)
+for r, faces in enumerate(common.memo(loop, ("patches", loop.plan.patch_angle_deg),
+                                      lambda: segment(loop.surf.mesh,
+                                                      loop.plan.patch_angle_deg))):
+    labels[faces] = r
+st.markdown("**Per region** (M's normal patches, as on the Part page)")
+st.dataframe(pd.DataFrame(emap.regions(labels)), hide_index=True, key="regions")
+
+
+def files() -> dict:
+    with tempfile.TemporaryDirectory() as folder:
+        write_error_map(folder, loop.surf.mesh, emap, worst, go_no_go=go_no_go)
+        return {name: (Path(folder) / name).read_bytes()
+                for name in ("error_map.ply", "error_map.csv", "error_map.png")}
+
+
+st.subheader("Downloads")
+wanted = (id(loop), params, tolerance, go_no_go)
+if st.button("Prepare the files (PLY, CSV, PNG render)", key="prepare"):
+    with st.spinner("Writing the coloured cloud and rendering the map off-screen..."):
+        st.session_state["map_files"] = wanted, common.memo(loop, ("files", *wanted[1:]), files)
+made, ready = st.session_state.get("map_files", (None, None))
+if ready and made == wanted:
+    cols = st.columns(3)
+    for col, (name, mime) in zip(cols, (("error_map.ply", "application/octet-stream"),
+                                        ("error_map.csv", "text/csv"),
+                                        ("error_map.png", "image/png"))):
+        col.download_button(name, ready[name], file_name=name, mime=mime, key=f"dl_{name}")
+    st.image(ready["error_map.png"], caption="error_map.png (PyVista, off-screen)")
+elif ready:
+    st.caption("The settings changed since the files were made: prepare them again.")
