@@ -149,7 +149,7 @@ def _error_map(loop, world, map_settings, out) -> dict:
 
     mesh = loop.surf.mesh
     cloud = np.concatenate([s.points for s in loop.scans])
-    registration, emap, outliers = inspect(mesh, cloud, map_settings)
+    registration, emap, outliers = inspect(mesh, cloud, map_settings, loop.part.placement)
     worst = emap.worst()
     write_error_map(out, mesh, emap, worst, go_no_go=map_settings.colours == "go_no_go")
     labels = np.zeros(len(mesh.faces), int)

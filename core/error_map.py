@@ -26,6 +26,10 @@ class MapSettings:
     registration: str = setting("robot", "", "robot (the robot's base frame, as the paper) or "
                                 "icp (then robust point-to-plane ICP onto M)",
                                 choices=("robot", "icp"))
+    datum_mm: tuple[float, float, float, float, float, float] = setting(
+        (0.0,) * 6, "mm", "ICP datum: a box xmin x ymin x zmin x xmax x ymax x zmax in the "
+        "part's own frame; ICP fits only points on M inside it (datum alignment, as inspection "
+        "software aligns on known-good features); all zeros: best fit over the whole part")
     colours: str = setting("scale", "", "scale (diverging over ±2 tolerances) or go_no_go "
                            "(green within tolerance, red proud, blue sunk)",
                            choices=("scale", "go_no_go"))
@@ -37,10 +41,21 @@ class MapSettings:
             raise InputError("map.voxel_mm must be a positive number of mm")
         if not (np.isfinite(self.outlier_mm) and self.outlier_mm > self.tolerance_mm):
             raise InputError("map.outlier_mm must be a number of mm above map.tolerance_mm")
+        low, high = np.array(self.datum_mm[:3]), np.array(self.datum_mm[3:])
+        if not (np.isfinite(self.datum_mm).all() and (not self.has_datum
+                                                      or (low < high).all())):
+            raise InputError("map.datum_mm is a box xmin x ymin x zmin x xmax x ymax x zmax "
+                             "(mm, part frame) with each min below its max, e.g. "
+                             "map.datum_mm=0x-200x-50x400x200x200; all zeros for none")
         if self.registration not in ("icp", "robot"):
             raise InputError("map.registration must be icp or robot")
         if self.colours not in ("scale", "go_no_go"):
             raise InputError("map.colours must be scale or go_no_go")
+
+    @property
+    def has_datum(self) -> bool:
+        """Whether ICP aligns on a datum box rather than on the whole part."""
+        return any(v != 0 for v in self.datum_mm)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -207,7 +222,8 @@ def thin(points, foot, face, mesh: trimesh.Trimesh, flat_voxel_mm: float = 1.0) 
     return np.vstack(out) if out else np.zeros((0, 3))
 
 
-def inspect(mesh: trimesh.Trimesh, cloud, settings: MapSettings | None = None):
+def inspect(mesh: trimesh.Trimesh, cloud, settings: MapSettings | None = None,
+            placement=None):
     """E = Δ(M, Pc) (Eqn 2.17's output): register Pc onto M, thin it, and map its deviation.
 
     Parameters
@@ -216,6 +232,10 @@ def inspect(mesh: trimesh.Trimesh, cloud, settings: MapSettings | None = None):
         M, placed (mm).
     cloud : (n, 3) float
         Pc, the fused cloud in the robot base frame (mm).
+    settings : MapSettings, optional
+    placement : (4, 4) float, optional
+        Base-from-part transform of M, to read ``map.datum_mm`` in the part's own frame
+        (default: identity).
 
     Returns
     -------
@@ -234,9 +254,22 @@ def inspect(mesh: trimesh.Trimesh, cloud, settings: MapSettings | None = None):
                          "(are they pointed at the part?) and the sensor settings")
     fine = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(cloud))
     fine = np.asarray(fine.voxel_down_sample(settings.voxel_mm / 4).points)
-    reg = register(fine, mesh, icp=settings.registration == "icp")
-    fine = reg.apply(fine)
     scene = scene_of(mesh)
+    icp = settings.registration == "icp"
+    if icp and settings.has_datum:  # fit on the points whose CAD foot lies in the datum box
+        foot = error_map(mesh, fine, settings.tolerance_mm, scene).foot
+        local = trimesh.transform_points(foot, np.linalg.inv(
+            np.eye(4) if placement is None else placement))
+        box = np.asarray(settings.datum_mm)
+        inside = ((local >= box[:3]) & (local <= box[3:])).all(axis=1)
+        if inside.sum() < 100:
+            raise InputError(f"only {int(inside.sum())} measured points lie on M inside "
+                             "map.datum_mm: choose a datum box (part frame, mm) on measured "
+                             "surface, or set it to all zeros to fit the whole part")
+        reg = register(fine[inside], mesh, method="ICP on the datum box (point-to-plane, Tukey)")
+    else:
+        reg = register(fine, mesh, icp=icp)
+    fine = reg.apply(fine)
     first = error_map(mesh, fine, settings.tolerance_mm, scene)
     near = np.abs(first.distance_mm) <= settings.outlier_mm
     emap = error_map(mesh, thin(fine[near], first.foot[near], first.face[near], mesh,

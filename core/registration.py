@@ -30,7 +30,8 @@ class Registration:
     rmse_mm : float
         RMS point-to-plane residual of those correspondences after the fit.
     method : str
-        "robot frame only" or "ICP (point-to-plane, Tukey)".
+        "robot frame only", "ICP (point-to-plane, Tukey)" or, on a datum box only, "ICP on
+        the datum box (point-to-plane, Tukey)".
     """
 
     transform: np.ndarray
@@ -53,7 +54,7 @@ def cad_cloud(mesh: trimesh.Trimesh, spacing_mm: float = 1.0, seed: int = 0):
 
 def register(points, mesh: trimesh.Trimesh, *, icp: bool = True, voxel_mm: float = 2.0,
              max_distance_mm: float = 3.0, tukey_mm: float = 0.3,
-             iterations: int = 40) -> Registration:
+             iterations: int = 40, method: str = "ICP (point-to-plane, Tukey)") -> Registration:
     """Register measured points (n, 3) in the base frame to the placed CAD ``mesh``.
 
     Parameters
@@ -71,6 +72,8 @@ def register(points, mesh: trimesh.Trimesh, *, icp: bool = True, voxel_mm: float
     tukey_mm : float
         Scale of the Tukey loss: residuals well past it (a real deviation) get no weight.
     iterations : int
+    method : str
+        The name the result reports.
 
     Raises
     ------
@@ -92,4 +95,4 @@ def register(points, mesh: trimesh.Trimesh, *, icp: bool = True, voxel_mm: float
         source, target, max_distance_mm, np.eye(4), estimation,
         o3d.pipelines.registration.ICPConvergenceCriteria(max_iteration=iterations))
     return Registration(np.asarray(result.transformation), float(result.fitness),
-                        float(result.inlier_rmse), "ICP (point-to-plane, Tukey)")
+                        float(result.inlier_rmse), method)

@@ -26,10 +26,22 @@ with st.sidebar:
     registration = st.radio("Registration", ["robot", "icp"], key="w:map.registration",
                             index=["robot", "icp"].index(common.value("map.registration")),
                             help=settings.declarations()["map.registration"].meaning)
-    voxel = common.number("map.voxel_mm", "Density voxel (mm)", step=0.25, min_value=0.05)
-    outlier = common.number("map.outlier_mm", "Outlier distance (mm)", step=0.5)
-    common.propose({"map.registration": registration, "map.voxel_mm": voxel,
-                    "map.outlier_mm": outlier}, sections=("map",))
+    changes = {"map.registration": registration}
+    if registration == "icp":
+        datum = st.text_input(
+            "Datum box (mm, part frame)", key="w:map.datum_mm",
+            value=settings.format_value(common.value("map.datum_mm")),
+            help=settings.declarations()["map.datum_mm"].meaning + "; written "
+                 "xmin x ymin x zmin x xmax x ymax x zmax")
+        try:
+            changes.update(settings.parse_assignments([f"map.datum_mm={datum}"]))
+        except InputError as exc:
+            st.error(str(exc))
+    changes["map.voxel_mm"] = common.number("map.voxel_mm", "Density voxel (mm)", step=0.25,
+                                            min_value=0.05)
+    changes["map.outlier_mm"] = common.number("map.outlier_mm", "Outlier distance (mm)",
+                                              step=0.5)
+    common.propose(changes, sections=("map",))
 
 try:
     loop, shared = common.the_loop()
@@ -54,12 +66,14 @@ tolerance = st.slider("Tolerance ± (mm)", 0.02, 1.0, float(map_settings.toleran
                       key="tolerance")
 go_no_go = st.toggle("Go/No-Go colours", value=map_settings.colours == "go_no_go",
                      key="go_no_go")
-params = (map_settings.registration, map_settings.voxel_mm, map_settings.outlier_mm)
+params = (map_settings.registration, map_settings.datum_mm, map_settings.voxel_mm,
+          map_settings.outlier_mm)
 try:
     with st.spinner("Δ: registering Pc onto M, thinning it, distances to M..."):
         reg, base, outliers = common.memo(
             loop, ("emap", params),
-            lambda: inspect(loop.surf.mesh, loop.cloud_at(len(loop.records)), map_settings))
+            lambda: inspect(loop.surf.mesh, loop.cloud_at(len(loop.records)), map_settings,
+                            loop.part.placement))
 except InputError as exc:
     st.error(str(exc))
     st.stop()

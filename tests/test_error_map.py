@@ -119,3 +119,43 @@ def test_the_map_matches_the_true_deviation_within_the_sensor_sigma(pillar_v0_ma
     rms_vs_truth = np.sqrt(np.mean((emap.distance_mm - truth) ** 2))
     sensor_sigma = np.median(np.concatenate([s.sigma_mm for s in loop.scans]))
     assert rms_vs_truth < sensor_sigma
+
+
+def test_best_fit_icp_is_dragged_by_the_ramp_and_a_datum_box_is_not(pillar_v0_map):
+    """The pillar's proud side is a ramp along its length: a best fit over the whole part
+    tilts and slides to absorb some of it, as any best fit absorbs form error that looks like
+    a rigid motion. Aligned on a datum box over its true right half, ICP leaves it alone and
+    still removes a rigid offset of the cloud."""
+    loop, _, _, _ = pillar_v0_map
+    part, world = load_sample("pillar")
+    cloud = np.concatenate([s.points for s in loop.scans])
+    offset = trimesh.transformations.rotation_matrix(np.radians(0.1), [1, 1, 0],
+                                                     cloud.mean(axis=0))
+    offset[:3, 3] += [0.3, -0.4, 0.3]
+    moved = trimesh.transform_points(cloud, offset)
+    sigma = np.median(np.concatenate([s.sigma_mm for s in loop.scans]))
+
+    def vs_truth(values):
+        reg, emap, _ = inspect(loop.surf.mesh, moved, settings.build("map", values),
+                               placement=part.placement)
+        local = trimesh.transform_points(emap.foot, np.linalg.inv(part.placement))
+        truth = world.deviation_at(local)
+        left = local[:, 0] < -250
+        return reg, np.sqrt(np.mean((emap.distance_mm - truth) ** 2)), emap.distance_mm[left]
+
+    _, best_fit, _ = vs_truth({"map.registration": "icp"})
+    reg, datum, left = vs_truth({"map.registration": "icp",
+                                 "map.datum_mm": (0.0, -150.0, -50.0, 300.0, 150.0, 150.0)})
+    assert reg.method.startswith("ICP on the datum box")
+    assert datum < sigma < best_fit
+    assert left.mean() == pytest.approx(0.4, abs=0.05)
+
+
+def test_a_datum_box_off_the_part_says_so():
+    mesh = load_sample("step_block")[0].placed()
+    points = trimesh.sample.sample_surface(mesh, 20_000, seed=1)[0]
+    with pytest.raises(InputError, match="map.datum_mm"):
+        inspect(mesh, points, MapSettings(registration="icp",
+                                          datum_mm=(5000, 0, 0, 6000, 10, 10)))
+    with pytest.raises(InputError, match="min below its max"):
+        MapSettings(datum_mm=(10, 0, 0, 0, 10, 10))
