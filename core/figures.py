@@ -30,12 +30,16 @@ def _mesh_trace(mesh, name: str, color: str = "#b0bec5", facecolor=None, opacity
         if hover else None, hoverinfo=None if hover else "skip")
 
 
-def _scene_layout(fig: go.Figure, height: int = 560, title: str | None = None) -> go.Figure:
+def _scene_layout(fig: go.Figure, height: int = 560, title: str | None = None,
+                  eye=(1.8, -1.8, 1.3)) -> go.Figure:
+    """Equal axes in mm, the whole scene in view, the legend in a row above it."""
     fig.update_layout(
         title=title, margin={"l": 0, "r": 0, "t": 30 if title else 0, "b": 0}, height=height,
-        legend={"itemsizing": "constant"},
+        legend={"itemsizing": "constant", "orientation": "h", "x": 0, "y": 1.0,
+                "yanchor": "bottom"},
         scene={"aspectmode": "data", "xaxis_title": "x (mm)", "yaxis_title": "y (mm)",
-               "zaxis_title": "z (mm)", "camera": {"eye": {"x": 1.5, "y": -1.5, "z": 1.1}}})
+               "zaxis_title": "z (mm)",
+               "camera": {"eye": dict(zip("xyz", eye))}})
     return fig
 
 
@@ -96,7 +100,8 @@ def points_trace(points, colour="#37474f", name: str = "Pc (measured)", max_poin
 
 
 def plan_figure(mesh, viewpoints, surf=None, evaluation=None, fov_mm=(320.0, 256.0),
-                reaches=None, cloud=None, selected: int | None = None) -> go.Figure:
+                reaches=None, cloud=None, selected: int | None = None,
+                frustums: bool = True) -> go.Figure:
     """The placed part M, each viewpoint's frustum colour-coded by cause (unreachable ones
     crossed in red), the measured cloud, and (with an evaluation) the holes' samples coloured
     by defect type. Base frame, mm.
@@ -115,6 +120,8 @@ def plan_figure(mesh, viewpoints, surf=None, evaluation=None, fov_mm=(320.0, 256
         Pc, decimated for display.
     selected : int, optional
         Id of a viewpoint to draw bold.
+    frustums : bool
+        Whole viewing pyramids, or only each optical axis from the camera to its standoff.
     """
     traces = [_mesh_trace(mesh, "M")]
     if cloud is not None and len(cloud):
@@ -123,8 +130,13 @@ def plan_figure(mesh, viewpoints, surf=None, evaluation=None, fov_mm=(320.0, 256
         chosen = [v for v in viewpoints if v.cause == cause]
         if not chosen:
             continue
-        traces.append(_line_trace(frustum_lines(chosen, fov_mm), colour, f"V: {cause}"))
         start = np.array([v.position for v in chosen])
+        if frustums:
+            lines = frustum_lines(chosen, fov_mm)
+        else:
+            lines = np.full((3 * len(chosen), 3), np.nan)
+            lines[0::3], lines[1::3] = start, [v.target for v in chosen]
+        traces.append(_line_trace(lines, colour, f"V: {cause}", width=2 if frustums else 4))
         traces.append(go.Scatter3d(
             x=start[:, 0], y=start[:, 1], z=start[:, 2], mode="markers",
             marker={"size": 4, "color": colour}, showlegend=False,
@@ -190,7 +202,8 @@ def preview_figure(mesh, scan, fov_mm) -> go.Figure:
     traces = [_mesh_trace(mesh, "M")]
     if len(scan.points):
         traces.append(points_trace(scan.points, scan.sigma_mm, "points (colour: σ)",
-                                   colorscale="Viridis", showscale=True,
+                                   colorscale="Viridis", showscale=True, cmin=0.0,
+                                   cmax=float(np.percentile(scan.sigma_mm, 98)),
                                    colorbar={"title": "σ (mm)", "len": 0.6}))
     traces.append(_line_trace(frustum_lines([scan.viewpoint], fov_mm), "#000000", "frustum"))
     return _scene_layout(go.Figure(traces), 520)
@@ -221,7 +234,7 @@ def error_map_figure(mesh, emap, tolerance_mm: float, go_no_go: bool = False,
                                    marker={"size": 5, "color": "black"}, name="worst deviations",
                                    text=[f"{w['deviation_mm']:+.3f} mm" for w in worst],
                                    textposition="top center", hoverinfo="text"))
-    return _scene_layout(go.Figure(traces), 620)
+    return _scene_layout(go.Figure(traces), 620, eye=(0.9, -1.4, 2.0))
 
 
 def histogram_figure(histogram: dict, tolerance_mm: float) -> go.Figure:

@@ -65,8 +65,10 @@ if shared:
 changed = common.stale(loop)
 if changed:
     st.warning("This plan was made before these changed: " + ", ".join(changed) + ". It is "
-               "shown as it was made; press **Plan V0 (f0)** to re-plan with the current "
-               "settings.")
+               "shown as it was made, with its own settings.")
+    if st.button("Re-plan with the current settings", key="replan"):
+        st.session_state.pop("loop", None)  # the shared finished plan of the new settings
+        st.rerun()
 if loop.stop:
     st.success(f"Switch K closed: **{loop.stop['reason'].replace('_', ' ')}** at k = "
                f"{loop.stop['k']}.")
@@ -92,10 +94,12 @@ metrics[4].metric("PUMA 560 reaches", f"{sum(r.reachable for r in reaches)}/{len
 
 left, right = st.columns([3, 2])
 with left:
+    drawn = st.radio("Viewpoints drawn as", ["frustums", "view axes"], horizontal=True,
+                     key="drawn")
     st.plotly_chart(plan_figure(loop.surf.mesh, views, loop.surf, evaluation, loop.tc.fov_mm,
-                                reaches, cloud), key="plan_3d")
-    st.caption("Frustums: each viewpoint's field of view at its standoff, coloured by why it "
-               "was planned; red crosses: the PUMA 560 cannot reach it. Dots on the part: "
+                                reaches, cloud, frustums=drawn == "frustums"), key="plan_3d")
+    st.caption("Frustums: each viewpoint's field of view at its standoff (or its optical axis), "
+               "coloured by why it was planned; red crosses: the PUMA 560 cannot reach it. Dots on the part: "
                "the holes Λ found at this k, by defect type, and the inaccuracy map IA.")
 with right:
     if loop.records:

@@ -139,11 +139,13 @@ with shown:
     images[0].image(scan.fringe_image, caption="camera: finest fringes, first phase step",
                     clamp=True)
     images[1].image(scan.white_image, caption="camera: full-white frame", clamp=True)
-    images[2].image(cause_image(scan.causes, counts),
+    grow = max(1, int(np.ceil(480 / scan.causes.shape[0])))  # a legend big enough to read
+    images[2].image(cause_image(np.kron(scan.causes, np.ones((grow, grow), np.uint8)), counts),
                     caption="cause map: why each pixel gave no point")
     st.plotly_chart(preview_figure(part.placed(), scan, tc.fov_mm), key="preview_3d")
-    st.caption(f"The camera {np.round(scan.viewpoint.position, 0).tolist()} mm looks along "
-               f"{np.round(scan.viewpoint.direction, 3).tolist()}; measured in "
+    where = ", ".join(f"{c:.0f}" for c in scan.viewpoint.position)
+    along = ", ".join(f"{c + 0:.3f}" for c in np.round(scan.viewpoint.direction, 3))
+    st.caption(f"The camera at ({where}) mm looks along ({along}); measured in "
                f"{scan.time_s:.2f} s at {tc.resolution_px[0]}×{tc.resolution_px[1]} px.")
 if not ok:
     st.warning("The last valid task constraints are in use until the error above is fixed.")

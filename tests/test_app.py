@@ -172,6 +172,9 @@ def test_changing_tc_after_a_plan_marks_it_stale():
     at.switch_page("pages/plan.py").run()
     no_trouble(at)
     assert any("tc.standoff_mm" in w.value for w in at.warning)
+    at.button(key="replan").click().run()
+    no_trouble(at)
+    assert not at.warning and any("finished plan" in i.value for i in at.info)
 
 
 def test_error_map_page_renders_and_follows_the_tolerance():
