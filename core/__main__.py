@@ -13,6 +13,7 @@ from pathlib import Path
 import numpy as np
 
 from core.errors import InputError
+from core.report import part_summary
 
 
 class _Parser(argparse.ArgumentParser):
@@ -87,8 +88,7 @@ def _parse_view(text: str) -> tuple[np.ndarray, np.ndarray]:
 
 def _plan(args) -> None:
     from core import settings
-    from core.export import viewpoint_record, write_json, write_table1, write_viewpoints
-    from core.loop import FeedbackLoop
+    from core.report import plan_report
     from core.samples import resolve_part
 
     values = _settings(args)
@@ -98,84 +98,13 @@ def _plan(args) -> None:
         settings.build(section, values)
     part, world = resolve_part(args.part, args.units)
     out = Path(args.out or Path("out") / part.name)
-
-    def say(text):
-        if not args.quiet:
-            print(text, file=sys.stderr, flush=True)
-
-    say(f"plan {part.name}: f0 and the measurable surface ...")
-    loop = FeedbackLoop(part, world, values, seed=args.seed)
-    say(f"  V0: {len(loop.viewpoints)} viewpoints; measurable {loop.measurable_coverage:.3f}")
-    loop.run(lambda r: say(
-        f"  k={r.k}: {r.new_viewpoints} new, {r.viewpoints} in V, {r.points:,} points, "
-        f"u={r.u:.4f} v={r.v_mm:.4f} mm Q={r.q:.4f} σ={r.sigma_mm:.4f} mm, "
-        f"coverage {r.coverage:.3f}, {r.time_s:.1f} s"))
-    out.mkdir(parents=True, exist_ok=True)
-    say("  Δ: registering Pc onto M and mapping its deviation ...")
-    error_block = _error_map(loop, world, settings.build("map", values), out)
-    from core.robot import reach, robot_block
-    robot_settings = settings.build("robot", values)
-    reaches = [reach(v, robot_settings, loop.surf.mesh) for v in loop.viewpoints]
-    records = [r.as_dict() for r in loop.records]
-    report = {
-        "part": part_summary(part),
-        "iterations": records,
-        "stop": loop.stop,
-        "coverage": records[-1]["coverage"],
-        "measurable_coverage": round(loop.measurable_coverage, 6),
-        "viewpoints": [viewpoint_record(v, r) for v, r in zip(loop.viewpoints, reaches)],
-        "robot": {**robot_block(robot_settings, part.placement),
-                  "reachable_fraction": round(sum(r.reachable for r in reaches)
-                                              / len(reaches), 4),
-                  **_tour(loop.viewpoints, reaches)},
-        "error_map": error_block,
-        "seed": args.seed,
-        "settings": {k: settings.format_value(v) for k, v in values.items()},
-    }
-    write_json(out / "report.json", report)
-    write_table1(out / "table1.csv", loop.records)
-    write_viewpoints(out / "viewpoints.csv", loop.viewpoints)
-    say(f"  stop: {loop.stop['reason']} at k={loop.stop['k']}; PUMA 560 reaches "
-        f"{report['robot']['reachable_fraction']:.0%} of the viewpoints -> {out}")
+    plan_report(part, world, values, seed=args.seed, out=out,
+                progress=None if args.quiet else _say)
 
 
-def _error_map(loop, world, map_settings, out) -> dict:
-    """Δ of the loop's Pc, its files, and the report block (with the truth where known)."""
-    import trimesh
-
-    from core.error_map import inspect
-    from core.export import write_error_map
-    from core.planning.patches import segment
-
-    mesh = loop.surf.mesh
-    cloud = np.concatenate([s.points for s in loop.scans])
-    registration, emap, outliers = inspect(mesh, cloud, map_settings)
-    worst = emap.worst()
-    write_error_map(out, mesh, emap, worst, go_no_go=map_settings.colours == "go_no_go")
-    labels = np.zeros(len(mesh.faces), int)
-    for r, faces in enumerate(segment(mesh, loop.plan.patch_angle_deg)):
-        labels[faces] = r
-    truth = None
-    if world is not None:  # the simulated truth, to say how right the map is
-        local = trimesh.transform_points(emap.foot, np.linalg.inv(loop.part.placement))
-        truth = round(float(np.sqrt(np.mean((emap.distance_mm
-                                             - world.deviation_at(local)) ** 2))), 5)
-    return {**emap.summary(), "rms_vs_truth_mm": truth, "outliers": outliers,
-            "histogram": emap.histogram(), "worst": worst,
-            "regions": emap.regions(labels),
-            "registration": {"method": registration.method,
-                             "fitness": round(registration.fitness, 5),
-                             "rmse_mm": round(registration.rmse_mm, 5),
-                             "transform_mm": np.round(registration.transform, 6).tolist()}}
-
-
-def _tour(viewpoints, reaches) -> dict:
-    """The reachable viewpoints ordered into a tour, and its joint travel."""
-    from core.robot import tour
-
-    reachable = [(v, r) for v, r in zip(viewpoints, reaches) if r.reachable]
-    order, travel = tour([r.joints_deg for _, r in reachable])
-    return {"tour": [reachable[i][0].id for i in order], "joint_travel_deg": round(travel, 3)}
+def _say(text: str) -> None:
+    """One progress line on stderr."""
+    print(text, file=sys.stderr, flush=True)
 
 
 def _views(args) -> None:
@@ -243,22 +172,6 @@ def _scan(args) -> None:
     if not args.quiet:
         print(f"  {summary['points']:,} points, median σ {summary['sigma_mm']} mm, "
               f"{scan.time_s:.2f} s -> {out}", file=sys.stderr)
-
-
-def part_summary(part) -> dict:
-    """The ``part`` block of report.json (DESIGN.md) plus what the loader repaired."""
-    return {
-        "name": part.name,
-        "triangles": part.n_triangles,
-        "area_mm2": round(part.area_mm2, 3),
-        "bbox_mm": [round(float(v), 3) for v in part.bbox_mm],
-        "unit": part.unit,
-        "source": part.source,
-        "watertight": part.repair.watertight,
-        "repair": {k: v for k, v in vars(part.repair).items() if k != "watertight"},
-        "notes": list(part.notes),
-        "placement_mm": np.round(part.placement, 6).tolist(),
-    }
 
 
 def _run(args) -> None:

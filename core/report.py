@@ -1,0 +1,143 @@
+"""The plan's report: f0, the feedback loop to the switch K, Δ and the robot, as report.json.
+
+:func:`plan_report` is the one implementation behind ``python -m core plan`` and each point of
+``python -m core sweep``: it takes a part, its world and settings by dotted name, and returns
+the report dict of DESIGN.md (writing the plan's files only when given a folder).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from core import settings
+
+
+def plan_report(part, world, values: dict | None = None, seed: int = 0, out=None,
+                progress=None) -> dict:
+    """Plan ``part``: f0, then Γ, Λ and g_k until K closes, then Δ and the PUMA 560's reach.
+
+    Parameters
+    ----------
+    part : Part
+        M, placed in the cell.
+    world : World or None
+        The simulated truth Γ measures (None: the CAD surface with the nominal material).
+    values : dict, optional
+        Settings by dotted name (``core.settings``); defaults for the rest.
+    seed : int
+        Seed of the simulated noise: the same part, values and seed give the same report.
+    out : str or Path, optional
+        Folder for report.json, table1.csv, viewpoints.csv and the error map's files; None
+        writes nothing (a sweep's point).
+    progress : callable, optional
+        ``progress(line)`` with one line of text per stage and per iteration.
+
+    Returns
+    -------
+    dict
+        report.json's content: part, iterations, stop, coverage, measurable_coverage,
+        viewpoints, robot, error_map, seed and settings.
+    """
+    from core.export import viewpoint_record, write_json, write_table1, write_viewpoints
+    from core.loop import FeedbackLoop
+    from core.robot import reach, robot_block
+
+    values = dict(values or {})
+    say = progress or (lambda text: None)
+    say(f"plan {part.name}: f0 and the measurable surface ...")
+    loop = FeedbackLoop(part, world, values, seed=seed)
+    say(f"  V0: {len(loop.viewpoints)} viewpoints; measurable {loop.measurable_coverage:.3f}")
+    loop.run(lambda r: say(
+        f"  k={r.k}: {r.new_viewpoints} new, {r.viewpoints} in V, {r.points:,} points, "
+        f"u={r.u:.4f} v={r.v_mm:.4f} mm Q={r.q:.4f} σ={r.sigma_mm:.4f} mm, "
+        f"coverage {r.coverage:.3f}, {r.time_s:.1f} s"))
+    if out is not None:
+        out = Path(out)
+        out.mkdir(parents=True, exist_ok=True)
+    say("  Δ: registering Pc onto M and mapping its deviation ...")
+    error_block = error_map_block(loop, world, settings.build("map", values), out)
+    robot_settings = settings.build("robot", values)
+    reaches = [reach(v, robot_settings, loop.surf.mesh) for v in loop.viewpoints]
+    records = [r.as_dict() for r in loop.records]
+    report = {
+        "part": part_summary(part),
+        "iterations": records,
+        "stop": loop.stop,
+        "coverage": records[-1]["coverage"],
+        "measurable_coverage": round(loop.measurable_coverage, 6),
+        "viewpoints": [viewpoint_record(v, r) for v, r in zip(loop.viewpoints, reaches)],
+        "robot": {**robot_block(robot_settings, part.placement),
+                  "reachable_fraction": round(sum(r.reachable for r in reaches)
+                                              / len(reaches), 4),
+                  **tour_block(loop.viewpoints, reaches)},
+        "error_map": error_block,
+        "seed": seed,
+        "settings": {k: settings.format_value(v) for k, v in values.items()},
+    }
+    if out is not None:
+        write_json(out / "report.json", report)
+        write_table1(out / "table1.csv", loop.records)
+        write_viewpoints(out / "viewpoints.csv", loop.viewpoints)
+    say(f"  stop: {loop.stop['reason']} at k={loop.stop['k']}; PUMA 560 reaches "
+        f"{report['robot']['reachable_fraction']:.0%} of the viewpoints"
+        + (f" -> {out}" if out is not None else ""))
+    return report
+
+
+def error_map_block(loop, world, map_settings, out=None) -> dict:
+    """Δ of the loop's Pc and the report block (with the truth where known); the error map's
+    files go to ``out`` unless it is None."""
+    import trimesh
+
+    from core.error_map import inspect
+    from core.export import write_error_map
+    from core.planning.patches import segment
+
+    mesh = loop.surf.mesh
+    cloud = np.concatenate([s.points for s in loop.scans])
+    registration, emap, outliers = inspect(mesh, cloud, map_settings)
+    worst = emap.worst()
+    if out is not None:
+        write_error_map(out, mesh, emap, worst, go_no_go=map_settings.colours == "go_no_go")
+    labels = np.zeros(len(mesh.faces), int)
+    for r, faces in enumerate(segment(mesh, loop.plan.patch_angle_deg)):
+        labels[faces] = r
+    truth = None
+    if world is not None:  # the simulated truth, to say how right the map is
+        local = trimesh.transform_points(emap.foot, np.linalg.inv(loop.part.placement))
+        truth = round(float(np.sqrt(np.mean((emap.distance_mm
+                                             - world.deviation_at(local)) ** 2))), 5)
+    return {**emap.summary(), "rms_vs_truth_mm": truth, "outliers": outliers,
+            "histogram": emap.histogram(), "worst": worst,
+            "regions": emap.regions(labels),
+            "registration": {"method": registration.method,
+                             "fitness": round(registration.fitness, 5),
+                             "rmse_mm": round(registration.rmse_mm, 5),
+                             "transform_mm": np.round(registration.transform, 6).tolist()}}
+
+
+def tour_block(viewpoints, reaches) -> dict:
+    """The reachable viewpoints ordered into a tour, and its joint travel."""
+    from core.robot import tour
+
+    reachable = [(v, r) for v, r in zip(viewpoints, reaches) if r.reachable]
+    order, travel = tour([r.joints_deg for _, r in reachable])
+    return {"tour": [reachable[i][0].id for i in order], "joint_travel_deg": round(travel, 3)}
+
+
+def part_summary(part) -> dict:
+    """The ``part`` block of report.json (DESIGN.md) plus what the loader repaired."""
+    return {
+        "name": part.name,
+        "triangles": part.n_triangles,
+        "area_mm2": round(part.area_mm2, 3),
+        "bbox_mm": [round(float(v), 3) for v in part.bbox_mm],
+        "unit": part.unit,
+        "source": part.source,
+        "watertight": part.repair.watertight,
+        "repair": {k: v for k, v in vars(part.repair).items() if k != "watertight"},
+        "notes": list(part.notes),
+        "placement_mm": np.round(part.placement, 6).tolist(),
+    }
