@@ -1,4 +1,4 @@
-"""Command line: ``python -m core parts | config | part PART | views PART | scan PART | plan PART``.
+"""Command line: ``python -m core parts | config | part | views | scan | plan | sweep``.
 
 Exit 0 on success; exit 2 on bad input with one line on stderr starting ``error:``.
 """
@@ -52,6 +52,20 @@ def _parser() -> argparse.ArgumentParser:
     plan.add_argument("--max-iter", type=int, metavar="K", help="feedback iterations at most "
                       "(loop.max_iter)")
     _common_options(plan)
+
+    sweep = commands.add_parser("sweep", help="plan every point of settings grids over parts, "
+                                "as Dask tasks")
+    sweep.add_argument("parts", nargs="+", metavar="PART",
+                       help="sample parts' names or mesh file paths")
+    sweep.add_argument("--grid", action="append", default=[], metavar="key=v1,v2,...",
+                       help="a setting and its values (pairs as AxB); the sweep is the "
+                            "cartesian product of the grids over the parts")
+    sweep.add_argument("--scheduler", metavar="ADDRESS",
+                       help="an existing Dask scheduler (tcp://host:8786); default: a "
+                            "LocalCluster on this machine")
+    sweep.add_argument("--workers", type=int, metavar="N",
+                       help="the LocalCluster's worker processes (default: one per core)")
+    _common_options(sweep)
     return parser
 
 
@@ -105,6 +119,44 @@ def _plan(args) -> None:
 def _say(text: str) -> None:
     """One progress line on stderr."""
     print(text, file=sys.stderr, flush=True)
+
+
+def _sweep(args) -> None:
+    import time
+
+    from core import settings, sweep
+
+    if args.scheduler and args.workers is not None:
+        raise InputError("--workers sizes the LocalCluster; a cluster given by --scheduler "
+                         "has its own workers: drop one of the two")
+    if args.workers is not None and args.workers < 1:
+        raise InputError(f"--workers must be at least 1 (got {args.workers})")
+    grid, values = sweep.parse_grid(args.grid), _settings(args)
+    points = sweep.sweep_points(args.parts, grid, values, seed=args.seed, units=args.units)
+    out = Path(args.out or Path("out") / "sweep")
+    workers = args.workers or sweep.default_workers(len(points))
+    where = args.scheduler or f"a LocalCluster of {workers} worker(s)"
+    say = (lambda text: None) if args.quiet else _say
+    say(f"sweep: {len(points)} point(s) on {where} ...")
+
+    def progress(done, total, row):
+        params = " ".join(f"{k}={settings.format_value(row[k])}" for k in grid)
+        result = (f"{row['viewpoints']} viewpoints, coverage {row['coverage']:.3f}, "
+                  f"Q {row['Q']:.4f}, σ {row['sigma_mm']:.4f} mm" if row["status"] == "ok"
+                  else f"failed: {row['error']}")
+        say(f"  [{done}/{total}] #{row['index']} {row['part']} {params}: {result}, "
+            f"{row['time_s'] or 0:.1f} s")
+
+    start = time.perf_counter()
+    rows = sweep.run_sweep(points, workers, args.scheduler, progress)
+    wall = time.perf_counter() - start
+    meta = {"parts": args.parts, "seed": args.seed, "scheduler": where, "wall_s": round(wall, 3),
+            "grid": {k: [settings.format_value(v) for v in vs] for k, vs in grid.items()},
+            "settings": {k: settings.format_value(v) for k, v in values.items()}}
+    sweep.write_sweep(out, rows, meta)
+    failed = sum(r["status"] != "ok" for r in rows)
+    say(f"  {len(rows)} point(s), {failed} failed, {wall:.1f} s -> {out}/sweep.csv, "
+        "sweep.json, sweep.html")
 
 
 def _views(args) -> None:
@@ -187,6 +239,8 @@ def _run(args) -> None:
         _views(args)
     elif args.command == "plan":
         _plan(args)
+    elif args.command == "sweep":
+        _sweep(args)
     elif args.command == "part":
         from core.samples import resolve_part
         part, _ = resolve_part(args.part, args.units)

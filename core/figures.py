@@ -97,3 +97,68 @@ def convergence_figure(records, q_tol: float) -> go.Figure:
     fig.update_layout(height=340, margin={"l": 10, "r": 10, "t": 10, "b": 10},
                       xaxis_title="iteration k", yaxis_title="value", xaxis={"dtick": 1})
     return fig
+
+
+PART_SYMBOLS = ("circle", "square", "diamond", "triangle-up", "x", "cross", "star", "hexagon")
+
+
+def sweep_figure(rows, colour_by: str | None = None) -> go.Figure:
+    """A sweep's points as viewpoints against coverage, coloured by one swept setting, with
+    each part's Pareto front (fewest viewpoints for the most coverage) as a line.
+
+    Parameters
+    ----------
+    rows : list of dict
+        The sweep's rows (``core.sweep.point_row``); failed points are left out.
+    colour_by : str, optional
+        The row column (a setting's dotted name) that colours the markers; numbers get a
+        colour scale, text a colour per value. None: one colour per part.
+    """
+    from core.sweep import pareto_front
+
+    ok = [r for r in rows if r["status"] == "ok"]
+    parts = list(dict.fromkeys(r["part"] for r in ok))
+    swept = [c for c in (rows[0] if rows else {}) if "." in c]  # settings' dotted names
+    numeric = colour_by is not None and all(isinstance(r[colour_by], (int, float)) for r in ok)
+    levels = list(dict.fromkeys(str(r[colour_by]) for r in ok)) if colour_by else []
+    palette = ("#1f77b4", "#d62728", "#2ca02c", "#9467bd", "#ff7f0e", "#8c564b", "#e377c2",
+               "#17becf")
+    fig = go.Figure()
+    for p, part in enumerate(parts):
+        chosen = [r for r in ok if r["part"] == part]
+        if numeric:
+            colour = [r[colour_by] for r in chosen]
+        elif colour_by:
+            colour = [palette[levels.index(str(r[colour_by])) % len(palette)] for r in chosen]
+        else:
+            colour = palette[p % len(palette)]
+        text = ["<br>".join([f"#{r['index']} {part}"] + [f"{k} = {r[k]}" for k in swept]
+                            + [f"Q = {r['Q']:.4f}, σ = {r['sigma_mm']:.4f} mm",
+                               f"{r['iterations']} iteration(s), {r['stop']}"])
+                for r in chosen]
+        marker = {"size": 11, "color": colour, "symbol": PART_SYMBOLS[p % len(PART_SYMBOLS)],
+                  "line": {"width": 1, "color": "#263238"}}
+        if numeric:
+            marker.update(colorscale="Viridis", cmin=min(r[colour_by] for r in ok),
+                          cmax=max(r[colour_by] for r in ok), showscale=p == 0,
+                          colorbar={"title": {"text": colour_by}})
+        fig.add_trace(go.Scatter(x=[r["viewpoints"] for r in chosen],
+                                 y=[r["coverage"] for r in chosen], mode="markers",
+                                 marker=marker, name=part, text=text,
+                                 hovertemplate="%{text}<br>%{x} viewpoints, coverage %{y:.3f}"
+                                               "<extra></extra>"))
+        front = pareto_front(chosen)
+        fig.add_trace(go.Scatter(x=[r["viewpoints"] for r in front],
+                                 y=[r["coverage"] for r in front], mode="lines",
+                                 line={"shape": "hv", "dash": "dot", "color": "#455a64"},
+                                 name=f"{part}: Pareto front", hoverinfo="skip"))
+    if colour_by and not numeric:  # a legend entry per value of the colouring setting
+        for value in levels:
+            fig.add_trace(go.Scatter(x=[None], y=[None], mode="markers", name=f"{colour_by} = "
+                                     f"{value}", marker={"size": 11, "color": palette[
+                                         levels.index(value) % len(palette)]}))
+    fig.update_layout(height=440, margin={"l": 10, "r": 10, "t": 30, "b": 10},
+                      xaxis_title="viewpoints |V|", yaxis_title="coverage of the CAD area",
+                      title={"text": "Sweep: viewpoints against coverage", "font": {"size": 14}},
+                      legend={"itemsizing": "constant"})
+    return fig
