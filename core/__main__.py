@@ -137,7 +137,6 @@ def _sweep(args) -> None:
     workers = args.workers or sweep.default_workers(len(points))
     where = args.scheduler or f"a LocalCluster of {workers} worker(s)"
     say = (lambda text: None) if args.quiet else _say
-    say(f"sweep: {len(points)} point(s) on {where} ...")
 
     def progress(done, total, row):
         params = " ".join(f"{k}={settings.format_value(row[k])}" for k in grid)
@@ -148,12 +147,14 @@ def _sweep(args) -> None:
             f"{row['time_s'] or 0:.1f} s")
 
     start = time.perf_counter()
-    rows = sweep.run_sweep(points, workers, args.scheduler, progress)
+    with sweep.dask_client(workers, args.scheduler) as client:  # an unreachable one: exit 2
+        say(f"sweep: {len(points)} point(s) on {where} ...")
+        rows = sweep.run_sweep(points, progress=progress, client=client)
     wall = time.perf_counter() - start
     meta = {"parts": args.parts, "seed": args.seed, "scheduler": where, "wall_s": round(wall, 3),
             "grid": {k: [settings.format_value(v) for v in vs] for k, vs in grid.items()},
             "settings": {k: settings.format_value(v) for k, v in values.items()}}
-    sweep.write_sweep(out, rows, meta)
+    sweep.write_sweep(out, rows, meta, colour_by=next(iter(grid), None))
     failed = sum(r["status"] != "ok" for r in rows)
     say(f"  {len(rows)} point(s), {failed} failed, {wall:.1f} s -> {out}/sweep.csv, "
         "sweep.json, sweep.html")

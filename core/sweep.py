@@ -224,7 +224,7 @@ def dask_client(workers: int | None = None, scheduler: str | None = None):
             yield client
         return
     with LocalCluster(n_workers=workers or default_workers(), threads_per_worker=1,
-                      processes=True, dashboard_address=None, silence_logs=logging.ERROR) \
+                      processes=True, dashboard_address=":0", silence_logs=logging.ERROR) \
             as cluster, Client(cluster) as client:
         yield client
 
