@@ -19,6 +19,7 @@ from __future__ import annotations
 import contextlib
 import csv
 import dataclasses
+import io
 import itertools
 import json
 import logging
@@ -288,20 +289,37 @@ def pareto_front(rows: typing.Sequence[dict]) -> list[dict]:
     return sorted(front, key=lambda r: (r["part"], r["viewpoints"], -r["coverage"]))
 
 
+def sweep_csv(rows: typing.Sequence[dict]) -> str:
+    """The rows as CSV text (sweep.csv): a header of the row keys, one line per point."""
+    columns = _columns(rows)
+    text = io.StringIO()
+    writer = csv.DictWriter(text, columns, extrasaction="ignore", lineterminator="\n")
+    writer.writeheader()
+    writer.writerows(rows)
+    return text.getvalue()
+
+
+def _columns(rows) -> list[str]:
+    return [c for c in rows[0] if c != "traceback"] if rows else ["index", "part"]
+
+
 def write_sweep(out: str | Path, rows: typing.Sequence[dict], meta: dict | None = None,
                 colour_by: str | None = None) -> dict[str, Path]:
     """Write DIR/sweep.csv, DIR/sweep.json (the same rows, with ``meta``) and DIR/sweep.html
-    (the Pareto front of viewpoints against coverage). Returns the paths by kind."""
+    (the Pareto front of viewpoints against coverage, coloured by ``colour_by``).
+
+    Returns
+    -------
+    dict
+        The paths by kind: ``csv``, ``json``, ``html``.
+    """
     from core.figures import sweep_figure
 
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    columns = [c for c in rows[0] if c != "traceback"] if rows else ["index", "part"]
     paths = {"csv": out / "sweep.csv", "json": out / "sweep.json", "html": out / "sweep.html"}
-    with paths["csv"].open("w", newline="") as f:
-        writer = csv.DictWriter(f, columns, extrasaction="ignore")
-        writer.writeheader()
-        writer.writerows(rows)
+    paths["csv"].write_text(sweep_csv(rows))
+    columns = _columns(rows)
     failures = [{"index": r["index"], "error": r["error"], "traceback": r["traceback"]}
                 for r in rows if "traceback" in r]
     data = {**(meta or {}), "rows": [{c: r[c] for c in columns} for r in rows],

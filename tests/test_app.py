@@ -92,3 +92,44 @@ def test_plan_page_bad_setting_shows_the_error_and_keeps_the_page():
     at.button(key="start").click().run()
     assert not at.exception
     assert any("loop.q_tol" in e.value for e in at.error)
+
+
+def test_sweep_page_opened_directly_shows_the_default_grid_ready_to_run():
+    at = AppTest.from_file(APP, default_timeout=120)
+    at.run()
+    at.switch_page("pages/sweep.py").run()
+    assert not at.exception and not at.error
+    (points,) = at.dataframe
+    table = points.value
+    assert list(table.columns) == ["point", "part", "tc.standoff_mm", "loop.w"]
+    assert len(table) == 4 and set(table["part"]) == {"two_tone_plate"}
+    assert at.button(key="sweep_run").label == "Run 4 plan(s) on 2 worker(s)"
+    assert at.selectbox(key="sweep_resolution").value == "160x128"
+
+
+def test_sweep_page_runs_a_small_sweep_with_its_table_plot_and_download():
+    at = AppTest.from_file(APP, default_timeout=300)
+    at.run()
+    at.switch_page("pages/sweep.py").run()
+    at.multiselect(key="sweep_parts").set_value(["step_block"])
+    at.text_input(key="sweep_values_1").set_value("1").run()
+    assert len(at.dataframe[0].value) == 2
+    at.button(key="sweep_run").click().run()
+    assert not at.exception and not at.error
+    assert {m.label: m.value for m in at.metric}["Points"] == "2"
+    rows = at.dataframe[1].value
+    assert list(rows["tc.standoff_mm"]) == [550.0, 650.0] and set(rows["status"]) == {"ok"}
+    (figure,) = plotly_figures(at)
+    names = [t.get("name") for t in figure["data"]]
+    assert "step_block" in names and "step_block: Pareto front" in names
+    assert at.get("download_button")[0].label == "Download sweep.csv"
+
+
+def test_sweep_page_bad_value_shows_the_error_before_any_run():
+    at = AppTest.from_file(APP, default_timeout=120)
+    at.run()
+    at.switch_page("pages/sweep.py").run()
+    at.text_input(key="sweep_values_0").set_value("550,near").run()
+    assert not at.exception
+    assert any("tc.standoff_mm must be a number" in e.value for e in at.error)
+    assert len(at.button) == 0  # nothing to run
