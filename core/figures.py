@@ -157,8 +157,11 @@ def sweep_figure(rows, colour_by: str | None = None) -> go.Figure:
             fig.add_trace(go.Scatter(x=[None], y=[None], mode="markers", name=f"{colour_by} = "
                                      f"{value}", marker={"size": 11, "color": palette[
                                          levels.index(value) % len(palette)]}))
-    fig.update_layout(height=440, margin={"l": 10, "r": 10, "t": 30, "b": 10},
-                      xaxis_title="viewpoints |V|", yaxis_title="coverage of the CAD area",
+    views = [r["viewpoints"] for r in ok] or [0]
+    fig.update_layout(height=460, margin={"l": 10, "r": 10, "t": 30, "b": 10},
+                      xaxis={"title": "viewpoints |V|", "tick0": 0,  # whole numbers of views
+                             "dtick": max(1, (max(views) - min(views)) // 8)},
+                      yaxis_title="coverage of the CAD area",
                       title={"text": "Sweep: viewpoints against coverage", "font": {"size": 14}},
-                      legend={"itemsizing": "constant"})
+                      legend={"itemsizing": "constant", "orientation": "h", "y": -0.18})
     return fig

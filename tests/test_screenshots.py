@@ -44,3 +44,22 @@ def test_plan_page_draws_viewpoints_and_convergence_after_a_step(page):
     canvas.wait_for(timeout=30_000)
     assert image_spread(canvas.screenshot(path=str(SHOTS / "plan_3d.png"))) > 5.0
     assert page.locator("[data-testid='stDataFrame']").count() == 1
+
+
+def test_sweep_page_shows_the_grid_and_after_a_run_the_pareto_plot(page):
+    page.get_by_role("link", name="Sweep").click()
+    wait_until_idle(page)
+    assert page.get_by_text("Parameter sweep: one plan per point, on Dask").is_visible()
+    page.screenshot(path=str(SHOTS / "sweep.png"), full_page=True)
+    values = page.get_by_role("textbox", name="Values 2")
+    values.fill("1")
+    values.press("Enter")
+    wait_until_idle(page)
+    page.get_by_role("button", name="Run 2 plan(s) on 2 worker(s)").click()
+    page.wait_for_selector("[data-testid='stDownloadButton']", timeout=240_000)
+    wait_until_idle(page)
+    page.screenshot(path=str(SHOTS / "sweep_run.png"), full_page=True)
+    assert page.locator("[data-testid='stException']").count() == 0
+    plot = page.locator(".js-plotly-plot").first
+    assert image_spread(plot.screenshot(path=str(SHOTS / "sweep_plot.png"))) > 5.0
+    assert page.locator(".js-plotly-plot .scatterlayer .point").count() == 2
