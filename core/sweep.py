@@ -204,8 +204,8 @@ def _part_name(spec: str) -> str:
 @contextlib.contextmanager
 def dask_client(workers: int | None = None, scheduler: str | None = None):
     """A dask.distributed Client: on an existing cluster at ``scheduler``, or on a LocalCluster
-    of ``workers`` processes with one thread each (Γ's numpy work threads inside a plan);
-    closed on leaving, whatever happens.
+    of ``workers`` processes with one thread each (a plan runs threads of its own); closed
+    on leaving, whatever happens.
 
     Raises
     ------
@@ -216,7 +216,7 @@ def dask_client(workers: int | None = None, scheduler: str | None = None):
 
     if scheduler:
         try:
-            client = Client(scheduler, timeout="10s")
+            client = Client(scheduler, timeout="5s")
         except (OSError, TimeoutError) as exc:
             raise InputError(f"no Dask scheduler answers at {scheduler} ({exc}); start one "
                              "with `dask scheduler` and workers with `dask worker ADDRESS`, "

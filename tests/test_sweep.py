@@ -66,16 +66,6 @@ def test_one_worker_and_two_workers_give_identical_rows(points, rows_on_two_work
     assert without_time(rows) == without_time(rows_on_two_workers)
 
 
-def test_a_failed_point_is_recorded_with_its_error_and_the_sweep_goes_on(two_workers):
-    values = settings.parse_assignments(["tc.resolution_px=160x128", "loop.max_iter=0"])
-    points = sweep.sweep_points(["step_block"], sweep.parse_grid(["tc.fov_mm=5x4,300x240"]),
-                                values)
-    bad, good = sweep.run_sweep(points, client=two_workers)
-    assert bad["status"] == "error" and "plan.max_viewpoints" in bad["error"]
-    assert bad["viewpoints"] is None and "traceback" not in bad  # the user's error, not a bug
-    assert good["status"] == "ok" and good["error"] == "" and good["viewpoints"] > 0
-
-
 def test_the_sweep_files_hold_the_same_rows_and_the_pareto_plot(rows_on_two_workers, tmp_path):
     paths = sweep.write_sweep(tmp_path, rows_on_two_workers, {"seed": 3}, colour_by="loop.w")
     with paths["csv"].open() as f:
@@ -146,15 +136,20 @@ def test_an_unreachable_scheduler_is_one_error_line():
     assert len(lines) == 1 and lines[0].startswith("error: no Dask scheduler answers")
 
 
-def test_the_sweep_command_prints_progress_and_writes_its_files(tmp_path):
+def test_the_sweep_command_records_a_failed_point_and_goes_on(tmp_path):
     result = subprocess.run([sys.executable, "-m", "core", "sweep", "step_block", "--grid",
-                             "loop.w=0.5,1", "--resolution", "160x128", "--set",
+                             "tc.fov_mm=5x4,320x256", "--resolution", "160x128", "--set",
                              "loop.max_iter=0", "--workers", "2", "--out", str(tmp_path)],
                             cwd=ROOT, capture_output=True, text=True, timeout=300)
     assert result.returncode == 0, result.stderr
-    assert "[1/2]" in result.stderr and "[2/2]" in result.stderr and "0 failed" in result.stderr
+    assert "[1/2]" in result.stderr and "[2/2]" in result.stderr and "1 failed" in result.stderr
+    assert "failed: a 5x4 mm field would need about" in result.stderr
     data = json.loads((tmp_path / "sweep.json").read_text())
-    assert data["grid"] == {"loop.w": ["0.5", "1"]} and data["scheduler"].startswith("a Local")
-    assert [r["loop.w"] for r in data["rows"]] == [0.5, 1.0]
-    assert (tmp_path / "sweep.csv").read_text().count("\n") == 3
+    assert data["grid"] == {"tc.fov_mm": ["5x4", "320x256"]} and data["failures"] == []
+    bad, good = data["rows"]
+    assert bad["tc.fov_mm"] == "5x4" and bad["status"] == "error" and bad["viewpoints"] is None
+    assert "plan.max_viewpoints" in bad["error"]  # the user's error, so no traceback
+    assert good["status"] == "ok" and good["error"] == "" and good["viewpoints"] > 0
+    with (tmp_path / "sweep.csv").open() as f:
+        assert [r["status"] for r in csv.DictReader(f)] == ["error", "ok"]
     assert (tmp_path / "sweep.html").stat().st_size > 0
