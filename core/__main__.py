@@ -65,18 +65,18 @@ def _parser() -> argparse.ArgumentParser:
                             "LocalCluster on this machine")
     sweep.add_argument("--workers", type=int, metavar="N",
                        help="the LocalCluster's worker processes (default: one per core)")
-    _common_options(sweep)
+    _common_options(sweep, out_default="out/sweep")
     return parser
 
 
-def _common_options(parser) -> None:
+def _common_options(parser, out_default: str = "out/<part>") -> None:
     parser.add_argument("--units", choices=["mm", "m", "in"], help="the mesh file's unit")
     parser.add_argument("--resolution", metavar="WxH", help="camera resolution (tc.resolution_px)")
     parser.add_argument("--set", action="append", default=[], metavar="key=value",
                         help="any setting by its dotted name (`python -m core config`)")
     parser.add_argument("--config", metavar="FILE", help="a TOML file of settings")
     parser.add_argument("--seed", type=int, default=0, help="seed of the simulated noise")
-    parser.add_argument("--out", metavar="DIR", help="output folder (default out/<part>)")
+    parser.add_argument("--out", metavar="DIR", help=f"output folder (default {out_default})")
     parser.add_argument("--quiet", action="store_true", help="no progress lines")
 
 
