@@ -13,12 +13,15 @@ import trimesh
 from core import settings
 from core.error_map import MapSettings, inspect
 from core.errors import InputError
-from core.export import write_error_map
+from core.report import loop_report
 from core.figures import error_map_figure, histogram_figure
 from core.planning.patches import segment
 from pages import common
 
 st.title("Error map E = Δ(M, Pc)")
+FILES = {"report.json": "application/json", "table1.csv": "text/csv",
+         "viewpoints.csv": "text/csv", "error_map.ply": "application/octet-stream",
+         "error_map.csv": "text/csv", "error_map.png": "image/png"}
 part, world, key = common.current()
 
 with st.sidebar:
@@ -127,23 +130,25 @@ st.dataframe(pd.DataFrame(emap.regions(labels)), hide_index=True, key="regions")
 
 
 def files() -> dict:
+    """The plan's files as the command line writes them, with this page's Δ settings."""
+    chosen = dataclasses.replace(map_settings, tolerance_mm=tolerance,
+                                 colours="go_no_go" if go_no_go else "scale")
     with tempfile.TemporaryDirectory() as folder:
-        write_error_map(folder, loop.surf.mesh, emap, worst, go_no_go=go_no_go)
-        return {name: (Path(folder) / name).read_bytes()
-                for name in ("error_map.ply", "error_map.csv", "error_map.png")}
+        loop_report(loop, world if loop.part.name == part.name else None, folder,
+                    map_settings=chosen)
+        return {name: (Path(folder) / name).read_bytes() for name in FILES}
 
 
 st.subheader("Downloads")
 wanted = (id(loop), params, tolerance, go_no_go)
-if st.button("Prepare the files (PLY, CSV, PNG render)", key="prepare"):
-    with st.spinner("Writing the coloured cloud and rendering the map off-screen..."):
+if st.button("Prepare the files (report.json, Table 1, the map as PLY, CSV and PNG)",
+             key="prepare"):
+    with st.spinner("Writing the report and the coloured cloud, rendering the map..."):
         st.session_state["map_files"] = wanted, common.memo(loop, ("files", *wanted[1:]), files)
 made, ready = st.session_state.get("map_files", (None, None))
 if ready and made == wanted:
-    cols = st.columns(3)
-    for col, (name, mime) in zip(cols, (("error_map.ply", "application/octet-stream"),
-                                        ("error_map.csv", "text/csv"),
-                                        ("error_map.png", "image/png"))):
+    cols = st.columns(len(FILES))
+    for col, (name, mime) in zip(cols, FILES.items()):
         col.download_button(name, ready[name], file_name=name, mime=mime, key=f"dl_{name}")
     st.image(ready["error_map.png"], caption="error_map.png (PyVista, off-screen)")
 elif ready:

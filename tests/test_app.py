@@ -192,8 +192,14 @@ def test_error_map_page_renders_and_follows_the_tolerance():
     no_trouble(at)
     at.button(key="prepare").click().run()
     no_trouble(at)
-    assert {b.proto.label for b in at.get("download_button")} == {
-        "error_map.ply", "error_map.csv", "error_map.png"}
+    buttons = {b.proto.label for b in at.get("download_button")}
+    assert buttons == {"report.json", "table1.csv", "viewpoints.csv", "error_map.ply",
+                       "error_map.csv", "error_map.png"}
+    report = json.loads(at.session_state["map_files"][1]["report.json"])
+    assert report["error_map"]["tolerance_mm"] == 0.5  # the page's tolerance, not the default
+    assert report["error_map"]["within_tolerance"] == pytest.approx(
+        float(metrics(at)["Within ±0.5 mm"].rstrip("%")) / 100, abs=5e-4)
+    assert all("reachable" in v for v in report["viewpoints"])
 
 
 def test_how_it_works_shows_the_equations_with_live_values():
@@ -214,3 +220,44 @@ def test_two_sessions_side_by_side_stay_independent():
     second.switch_page("pages/sensor.py").run()
     second.number_input(key="w:tc.standoff_mm").set_value(590.0).run()
     assert first.session_state["values"].get("tc.standoff_mm", 600.0) == 600.0
+
+
+def test_sweep_page_opened_directly_shows_the_default_grid_ready_to_run():
+    at = AppTest.from_file(APP, default_timeout=120)
+    at.run()
+    at.switch_page("pages/sweep.py").run()
+    assert not at.exception and not at.error
+    (points,) = at.dataframe
+    table = points.value
+    assert list(table.columns) == ["point", "part", "tc.standoff_mm", "loop.w"]
+    assert len(table) == 4 and set(table["part"]) == {"two_tone_plate"}
+    assert at.button(key="sweep_run").label == "Run 4 plan(s) on 2 worker(s)"
+    assert at.selectbox(key="sweep_resolution").value == "160x128"
+
+
+def test_sweep_page_runs_a_small_sweep_with_its_table_plot_and_download():
+    at = AppTest.from_file(APP, default_timeout=300)
+    at.run()
+    at.switch_page("pages/sweep.py").run()
+    at.multiselect(key="sweep_parts").set_value(["step_block"])
+    at.text_input(key="sweep_values_1").set_value("1").run()
+    assert len(at.dataframe[0].value) == 2
+    at.button(key="sweep_run").click().run()
+    assert not at.exception and not at.error
+    assert {m.label: m.value for m in at.metric}["Points"] == "2"
+    rows = at.dataframe[1].value
+    assert list(rows["tc.standoff_mm"]) == [550.0, 650.0] and set(rows["status"]) == {"ok"}
+    (figure,) = plotly_figures(at)
+    names = [t.get("name") for t in figure["data"]]
+    assert "step_block" in names and "step_block: Pareto front" in names
+    assert at.get("download_button")[0].label == "Download sweep.csv"
+
+
+def test_sweep_page_bad_value_shows_the_error_before_any_run():
+    at = AppTest.from_file(APP, default_timeout=120)
+    at.run()
+    at.switch_page("pages/sweep.py").run()
+    at.text_input(key="sweep_values_0").set_value("550,near").run()
+    assert not at.exception
+    assert any("tc.standoff_mm must be a number" in e.value for e in at.error)
+    assert len(at.button) == 0  # nothing to run

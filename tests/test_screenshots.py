@@ -12,7 +12,9 @@ PAGES = {  # url path -> a text the page must show
     "plan": "Feedback planning",
     "error-map": "Error map E",
     "how-it-works": "How it works",
+    "sweep": "Parameter sweep",
 }
+DRAWN_3D = {"", "sensor", "plan", "error-map"}  # pages whose first view has 3D canvases
 
 
 @pytest.fixture(scope="module")
@@ -38,7 +40,7 @@ def test_every_page_opened_by_its_url_shows_real_content(server, path):
     full_page_shot(page, SHOTS / f"{name}.png")
     assert page.locator("[data-testid='stException']").count() == 0
     assert page.get_by_text(PAGES[path]).first.is_visible()
-    if path != "how-it-works":
+    if path in DRAWN_3D:
         spreads = canvases_drawn(page, name)
         # a drawn, shaded mesh has many grey levels; a blank WebGL canvas has one
         assert spreads and min(spreads) > 5.0, spreads
@@ -58,3 +60,23 @@ def test_plan_page_plans_v0_and_steps_in_the_browser(server):
     assert page.locator("[data-testid='stDataFrame']").count() == 2  # Table 1, viewpoints
     spreads = canvases_drawn(page, "plan_stepped")
     assert len(spreads) == 2 and min(spreads) > 5.0, spreads
+
+
+def test_sweep_page_shows_the_grid_and_after_a_run_the_pareto_plot(server):
+    url, page = server
+    page.goto(f"{url}/sweep")
+    wait_until_idle(page)
+    assert page.get_by_text("Parameter sweep: one plan per point, on Dask").is_visible()
+    full_page_shot(page, SHOTS / "sweep.png")
+    values = page.get_by_role("textbox", name="Values 2")
+    values.fill("1")
+    values.press("Enter")
+    wait_until_idle(page)
+    page.get_by_role("button", name="Run 2 plan(s) on 2 worker(s)").click()
+    page.wait_for_selector("[data-testid='stDownloadButton']", timeout=240_000)
+    wait_until_idle(page)
+    full_page_shot(page, SHOTS / "sweep_run.png")
+    assert page.locator("[data-testid='stException']").count() == 0
+    plot = page.locator(".js-plotly-plot").first
+    assert image_spread(plot.screenshot(path=str(SHOTS / "sweep_plot.png"))) > 5.0
+    assert page.locator(".js-plotly-plot .scatterlayer .point").count() == 2
