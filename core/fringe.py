@@ -10,6 +10,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from core.compiled import jit, ufunc
+
 
 def shifts(steps: int) -> np.ndarray:
     """(N,) float: the phase shifts δ_k = 2πk/N of an N-step sequence."""
@@ -44,9 +46,23 @@ def decode_phase(sin_sum, cos_sum, steps: int, shots: int = 1):
     >>> round(float(phase[0]), 6), round(float(b[0]), 6)
     (1.0, 40.0)
     """
-    s, c = np.asarray(sin_sum), np.asarray(cos_sum)
-    phase = np.mod(np.arctan2(-s, c), 2 * np.pi)
-    return phase, 2.0 / (steps * shots) * np.hypot(s, c)
+    return _wrapped(sin_sum, cos_sum), _modulation(sin_sum, cos_sum, steps, shots)
+
+
+@jit
+def wrapped_phase(sin_sum, cos_sum):
+    """φ of :func:`decode_phase` at one pixel, in [0, 2π)."""
+    return np.mod(np.arctan2(-sin_sum, cos_sum), 2 * np.pi)
+
+
+@jit
+def modulation(sin_sum, cos_sum, steps, shots):
+    """b of :func:`decode_phase` at one pixel (DN)."""
+    return 2.0 / (steps * shots) * np.hypot(sin_sum, cos_sum)
+
+
+_wrapped = ufunc(wrapped_phase, 2)
+_modulation = ufunc(modulation, 4)
 
 
 def unwrap(wrapped, counts):
@@ -67,11 +83,26 @@ def unwrap(wrapped, counts):
         Largest disagreement (rad) between a level and its coarser neighbour scaled up;
         near π, the fringe order is in doubt.
     """
-    wrapped = np.asarray(wrapped)
-    phase = wrapped[0]
-    residual = np.zeros_like(phase)
-    for level in range(1, len(counts)):  # a handful of levels, each vectorised over pixels
-        predicted = phase * counts[level] / counts[level - 1]
-        phase = wrapped[level] + 2 * np.pi * np.round((predicted - wrapped[level]) / (2 * np.pi))
-        residual = np.maximum(residual, np.abs(predicted - phase))
+    wrapped = np.ascontiguousarray(wrapped, float)
+    phase, residual = np.empty(wrapped.shape[1]), np.empty(wrapped.shape[1])
+    _unwrap_pixels(wrapped, np.asarray(counts, float), phase, residual)
     return phase, residual
+
+
+@jit
+def finer_order(phase, wrapped, ratio):
+    """One unwrapping step at one pixel: the finer level's absolute phase and the
+    disagreement (rad) with the coarser ``phase`` scaled by the fringe-count ``ratio``."""
+    predicted = phase * ratio
+    finer = wrapped + 2 * np.pi * np.rint((predicted - wrapped) / (2 * np.pi))
+    return finer, abs(predicted - finer)
+
+
+@jit
+def _unwrap_pixels(wrapped, counts, phase, residual):
+    for i in range(wrapped.shape[1]):
+        phase[i], residual[i] = wrapped[0, i], 0.0
+        for level in range(1, len(counts)):
+            phase[i], off = finer_order(phase[i], wrapped[level, i],
+                                        counts[level] / counts[level - 1])
+            residual[i] = max(residual[i], off)

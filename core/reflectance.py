@@ -7,6 +7,7 @@ import math
 
 import numpy as np
 
+from core.compiled import jit, ufunc
 from core.errors import InputError
 from core.settings import setting
 
@@ -77,10 +78,25 @@ def phong(normals, to_light, to_viewer, distance_mm, ka, kd, ks, n, albedo=1.0,
     >>> float(phong(up, up, up, np.array([2.0]), 0.0, 0.5, 0.0, 1.0)[0])  # (1/2)² · 0.5
     0.125
     """
-    cos_in = np.einsum("ij,ij->i", normals, to_light)
-    lit = cos_in > 0
-    cos_spec = np.clip(np.einsum("ij,ij->i", reflect(to_light, normals), to_viewer), 0.0, 1.0)
-    falloff = (reference_mm / np.asarray(distance_mm, float)) ** 2
-    direct = (np.asarray(kd) * albedo * np.clip(cos_in, 0.0, None) * diffuse
-              + np.asarray(ks) * specular * cos_spec ** np.asarray(n) * lit)
-    return np.asarray(ka) * albedo * ambient + falloff * direct
+    return _phong(np.einsum("ij,ij->i", normals, to_light),
+                  np.einsum("ij,ij->i", normals, to_viewer),
+                  np.einsum("ij,ij->i", to_light, to_viewer), distance_mm, ka, kd, ks, n, albedo,
+                  ambient, diffuse, specular, reference_mm)
+
+
+@jit
+def phong_level(n_dot_l, n_dot_v, l_dot_v, distance_mm, ka, kd, ks, n, albedo, ambient,
+                diffuse, specular, reference_mm):
+    """I_r of :func:`phong` at one point, from the cosines between N, L and V.
+
+    V·R = 2(N·L)(N·V) − L·V for the mirror direction R = 2(N·L)N − L (:func:`reflect`).
+    """
+    lit = n_dot_l > 0
+    cos_spec = min(max(2.0 * n_dot_l * n_dot_v - l_dot_v, 0.0), 1.0)
+    falloff = (reference_mm / distance_mm) ** 2
+    direct = (kd * albedo * max(n_dot_l, 0.0) * diffuse
+              + (ks * specular * cos_spec ** n if lit else 0.0))
+    return ka * albedo * ambient + falloff * direct
+
+
+_phong = ufunc(phong_level, 13)

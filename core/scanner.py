@@ -13,18 +13,18 @@ cause map is kept beside the sensor's so tests can measure how often the sensor 
 
 from __future__ import annotations
 
-import concurrent.futures
 import dataclasses
 import functools
-import os
 import time
 
 import cv2
+import numba
 import numpy as np
 import open3d as o3d
 import trimesh
 
 from core import fringe, sensor as instrument
+from core.compiled import in_ranges, jit, run_all, ufunc
 from core.constraints import TaskConstraints
 from core.errors import InputError
 from core.part import Part, corner_normals
@@ -38,7 +38,6 @@ CAUSE_NAMES = ("valid", "background", "shadow", "glare", "low_contrast", "out_of
 VALID, BACKGROUND, SHADOW, GLARE, LOW_CONTRAST, OUT_OF_FOCUS, GRAZING = range(7)
 NO_HIT = np.iinfo(np.uint32).max
 PIECES = 4  # exposure runs in this many pieces (fixed, so a seed gives one scan everywhere)
-THREADS = max(1, min(PIECES, os.cpu_count() or 1))
 
 
 @dataclasses.dataclass(frozen=True)
@@ -206,46 +205,25 @@ def measure(ws: WorldScene, viewpoint: Viewpoint, tc: TaskConstraints,
                          f"{np.round(viewpoint.direction, 3).tolist()} sees nothing of the part; "
                          "point it at the part")
     pixels = light.pixels
-    sums = _expose(light.ambient, light.full_white, light.amplitude, light.phases, sensor,
-                   viewpoint.shots, rng)
+    sums = _expose(light, sensor, viewpoint.shots, rng)
     images = (_display_images(light, sensor, rng, shape) if keep_images else (None, None))
 
     # the image processor: decode, judge each pixel from its own images, triangulate
-    n_steps, shots, counts = sensor.phase_steps, viewpoint.shots, sensor.fringe_counts
-    wrapped, modulation = zip(*(fringe.decode_phase(s, c, n_steps, shots)
-                                for s, c in zip(sums["sin"], sums["cos"])))
-    phase, residual = fringe.unwrap(np.array(wrapped), counts)
-    column = phase.astype(float) * proj.width / (2 * np.pi * counts[-1])
-    level = sums["level"] / (len(counts) * n_steps * shots)
-    b_fine = modulation[-1]
-    code = _verdict(b_fine, residual, (sums["white"] - sums["black"]) / shots, level,
-                    sums["saturated"], sensor)
-    rays = _sensor_rays(tc)[pixels].astype(float)
-    d_nominal = rays @ nominal[:3, :3].T
-    distance = instrument.triangulate(nominal[:3, 3], d_nominal, column, nominal, proj)
-    measured = nominal[:3, 3] + distance[:, None] * d_nominal
-    depth = distance * rays[:, 2]
-    near, far = tc.focus_limits_mm
-    code[(code == VALID) & ~((depth >= near) & (depth <= far))] = OUT_OF_FOCUS
+    seen = _process_images(sums, pixels, nominal, tc, sensor, proj, viewpoint.shots)
+    code = seen["code"]
     kept = np.flatnonzero(code == VALID)
-    est_normals, grazing = _grazing(depth[kept], pixels[kept], shape, cam, proj, tc)
+    est_normals, grazing = _grazing(seen["depth"][kept], pixels[kept], shape, cam, proj, tc)
     code[kept[grazing]] = GRAZING
 
     valid = code == VALID
-    sigma_phase = instrument.phase_sigma(b_fine[valid], instrument.intensity_sigma_dn(
-        level[valid], sensor), n_steps, shots)
-    sigma_column = sigma_phase * proj.width / (2 * np.pi * counts[-1])
-    step = np.abs(instrument.triangulate(nominal[:3, 3], d_nominal[valid], column[valid] + 0.5,
-                                         nominal, proj)
-                  - instrument.triangulate(nominal[:3, 3], d_nominal[valid], column[valid] - 0.5,
-                                           nominal, proj))
     causes = np.full(cam.height * cam.width, BACKGROUND, np.uint8)
     causes[pixels] = code
     true_causes = np.full(cam.height * cam.width, BACKGROUND, np.uint8)
     true_causes[pixels] = _true_causes(light, sums["peak"], tc, sensor)
-    return Scan(viewpoint, measured[valid], step * sigma_column, b_fine[valid],
-                est_normals[~grazing] @ nominal[:3, :3].T, pixels[valid], causes.reshape(shape),
-                true_causes.reshape(shape), true_pose, *images, time.perf_counter() - start)
+    return Scan(viewpoint, seen["points"][valid], seen["sigma_mm"][valid],
+                seen["modulation_dn"][valid], est_normals[~grazing] @ nominal[:3, :3].T,
+                pixels[valid], causes.reshape(shape), true_causes.reshape(shape), true_pose,
+                *images, time.perf_counter() - start)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -253,7 +231,7 @@ class _Light:
     """What the world sends to each camera pixel that sees the part (arrays (n,), float32).
 
     ``ambient`` and ``full_white`` are the pixel's level under room light alone and the
-    projector's full-white addition (DN); ``amplitude`` and ``phases`` hold, per fringe
+    projector's full-white addition (DN); ``amplitude`` and ``phases`` (L, n) hold, per fringe
     level, the fringe amplitude b the camera resolves and the projected phase. The rest is
     the geometry the truth map is judged from.
     """
@@ -261,8 +239,8 @@ class _Light:
     pixels: np.ndarray
     ambient: np.ndarray
     full_white: np.ndarray
-    amplitude: list
-    phases: list
+    amplitude: np.ndarray
+    phases: np.ndarray
     lit: np.ndarray
     depth: np.ndarray
     cos_camera: np.ndarray
@@ -270,98 +248,288 @@ class _Light:
 
 
 def _illuminate(ws: WorldScene, tc, sensor: SensorConfig, cam, proj, pose) -> _Light | None:
-    """The world's side of Γ: cast, shade and blur, from where the sensor really is."""
+    """The world's side of Γ: cast, shade and blur, from where the sensor really is.
+
+    The camera's rays meet the part (Open3D); :func:`_surface` finds, per hit pixel, the
+    shading normal, the projector's direction and the projected pattern position; a second
+    cast toward the projector finds the shadows; :func:`_shade` gives the Phong levels
+    (Eqn 2.11) and each fringe level's amplitude after the pixel aperture and the blur.
+    """
     rays = _sensor_rays(tc)
     origin = pose[:3, 3]
-    directions = rays @ pose[:3, :3].T.astype(np.float32)
-    cast = ws.scene.cast_rays(o3d.core.Tensor(np.hstack(
-        [np.broadcast_to(origin.astype(np.float32), directions.shape), directions])))
+    camera_rays = np.empty((len(rays), 6), np.float32)
+    in_ranges(_camera_rays, len(rays), origin, np.ascontiguousarray(pose[:3, :3]), rays,
+              camera_rays)
+    cast = ws.scene.cast_rays(o3d.core.Tensor.from_numpy(camera_rays))
     prim = cast["primitive_ids"].numpy()
     pixels = np.flatnonzero(prim != NO_HIT)
     if len(pixels) == 0:
         return None
-    prim = prim[pixels]
-    d = directions[pixels]
-    points = origin + cast["t_hit"].numpy()[pixels, None].astype(float) * d
-    uv = cast["primitive_uvs"].numpy()[pixels]
-    corners = ws.corner_normals[prim]
-    normals, _ = _unit((1 - uv[:, :1] - uv[:, 1:]) * corners[:, 0] + uv[:, :1] * corners[:, 1]
-                       + uv[:, 1:] * corners[:, 2])
-    to_camera = -d
-    cos_camera = np.einsum("ij,ij->i", normals, to_camera)
-    normals *= np.where(cos_camera < 0, -1, 1).astype(np.float32)[:, None]  # a sheet's back
-    cos_camera = np.abs(cos_camera)
+    n = len(pixels)
 
-    # the projector: where its light falls, how strongly, with which fringe phase
+    # the surface point of each pixel, and where the projector sees it from
     proj_centre = pose[:3, :3] @ proj.centre + pose[:3, 3]
-    to_proj, proj_distance = _unit((proj_centre - points).astype(np.float32))
-    xp, yp, depth_p = instrument.project(points, pose, proj)
-    in_frustum = (depth_p > 0) & (xp >= 0) & (xp < proj.width) & (yp >= 0) & (yp < proj.height)
+    points = np.empty((n, 3))
+    geometry = np.empty((5, n), np.float32)  # cos_camera, cos_projector, L·V, d_p, depth
+    xp, in_frustum = np.empty(n), np.empty(n, np.bool_)
+    towards_projector = np.empty((n, 6), np.float32)
+    xp_image = np.full((cam.height, cam.width), np.nan)
+    in_ranges(_surface, n, pixels, camera_rays, cast["t_hit"].numpy(),
+              cast["primitive_uvs"].numpy(), prim, ws.corner_normals, origin, pose[:3, 2].copy(),
+              proj_centre, *instrument.device_transform(pose, proj),
+              np.array([proj.fx, proj.fy, proj.cx, proj.cy, proj.width, proj.height], float),
+              points, geometry, xp, in_frustum, towards_projector, xp_image.reshape(-1))
     # shadow test: rays scaled to reach the projector at t = 1, started just off the surface
-    blocked = ws.scene.test_occlusions(o3d.core.Tensor(np.hstack(
-        [(points + 0.05 * to_proj).astype(np.float32), to_proj * (proj_distance[:, None] - 0.1)])),
-        tnear=0.0, tfar=1.0).numpy()
-    cos_projector = np.einsum("ij,ij->i", normals, to_proj)
-    lit = in_frustum & ~blocked & (cos_projector > 0)
+    blocked = ws.scene.test_occlusions(o3d.core.Tensor.from_numpy(towards_projector),
+                                       tnear=0.0, tfar=1.0).numpy()
 
     # regions are in the part's frame; a one-region world needs no coordinates at all
-    local = (trimesh.transform_points(points, ws.part_from_base) if len(ws.world.regions) > 1
-             else points)
-    m = {k: v.astype(np.float32) for k, v in ws.world.materials_at(local).items()}
-    full_white = instrument.projector_light(normals, to_proj, to_camera, proj_distance, m, tc,
-                                            sensor) * lit
-    ambient = ws.settings.ambient_dn * sensor.exposure * m["ka"] * m["albedo"]
+    region = (ws.world.region_index(trimesh.transform_points(points, ws.part_from_base))
+              if len(ws.world.regions) > 1 else np.zeros(n, np.int64))
+    slope = np.empty(n)  # projector px per camera px
+    in_ranges(_fringe_slope, n, pixels, xp_image, slope)
+    # no neighbour on one side (the part's outline): the typical slope stands in
+    missing = ~np.isfinite(slope)
+    if missing.any():
+        slope[missing] = np.nanmedian(slope) if not missing.all() else 1.0
 
-    # fringe amplitude per level after the pixel aperture and the defocus blur
-    depth = ((points - origin) @ pose[:3, 2]).astype(np.float32)
-    blur = instrument.defocus_blur_px(depth, tc).astype(np.float32)
-    slope = _image_gradient(xp, pixels, shape=(cam.height, cam.width))  # proj px per cam px
-    amplitude = [(full_white / 2 * instrument.modulation_transfer(c / proj.width * slope, blur)
-                  ).astype(np.float32) for c in sensor.fringe_counts]
-    phases = [(2 * np.pi * c / proj.width * xp).astype(np.float32) for c in sensor.fringe_counts]
-    return _Light(pixels, ambient.astype(np.float32), full_white.astype(np.float32), amplitude,
-                  phases, lit, depth, cos_camera, np.clip(cos_projector, -1, 1))
+    counts = np.array(sensor.fringe_counts, float)
+    lit = np.empty(n, np.bool_)
+    levels = np.empty((2, n), np.float32)  # ambient, full white
+    amplitude, phases = np.empty((len(counts), n), np.float32), np.empty((len(counts), n),
+                                                                          np.float32)
+    in_ranges(_shade, n, geometry, in_frustum, blocked, region.astype(np.int64),
+              ws.world.material_table(), slope, xp, counts, float(proj.width),
+              ws.settings.ambient_dn * sensor.exposure, *instrument.projector_level(tc, sensor),
+              np.array(instrument.lens(tc)), lit, levels, amplitude, phases)
+    return _Light(pixels, levels[0], levels[1], amplitude, phases, lit, geometry[4], geometry[0],
+                  np.clip(geometry[1], -1, 1))
 
 
-def _verdict(b_fine, residual, light, level, saturated, sensor: SensorConfig) -> np.ndarray:
-    """The image processor's cause per pixel, from the pixel's own images only.
+@jit
+def _camera_rays(start, stop, origin, rotation, rays, out):
+    """Open3D rays [origin, direction] (N, 6) float32 of the camera's pixel rays (N, 3),
+    turned into the base frame by ``rotation`` (3, 3)."""
+    for i in range(start, stop):
+        for k in range(3):
+            out[i, k] = origin[k]
+            out[i, 3 + k] = (rotation[k, 0] * rays[i, 0] + rotation[k, 1] * rays[i, 1]
+                             + rotation[k, 2] * rays[i, 2])
+
+
+@jit
+def _surface(start, stop, pixels, camera_rays, t_hit, uvs, prim, corner_normals, origin, axis,
+             proj_centre, proj_rotation, proj_translation, proj_intrinsics,
+             points, geometry, xp, in_frustum, towards_projector, xp_image):
+    """Per hit pixel (``pixels`` (n,) into the camera's rays): the surface point (mm), the
+    shading normal N interpolated from the triangle's corners (turned toward the camera on a
+    sheet's back), and from it ``geometry`` (5, n): cos(N, V), cos(N, L), L·V, the distance
+    to the projector (mm) and the depth along the camera axis (mm), V and L unit vectors to
+    camera and projector; the projector column x_p of the point and whether it lies in the
+    projector's field; and the shadow ray toward the projector (Open3D, reaching it at t = 1).
+    """
+    fx, fy, cx, cy, width, height = proj_intrinsics
+    for i in range(start, stop):
+        p = pixels[i]
+        d = (camera_rays[p, 3], camera_rays[p, 4], camera_rays[p, 5])
+        t = t_hit[p]
+        point = (origin[0] + t * d[0], origin[1] + t * d[1], origin[2] + t * d[2])
+        u, v = uvs[p, 0], uvs[p, 1]
+        c = corner_normals[prim[p]]
+        normal, _ = _unit3(((1 - u - v) * c[0, 0] + u * c[1, 0] + v * c[2, 0],
+                            (1 - u - v) * c[0, 1] + u * c[1, 1] + v * c[2, 1],
+                            (1 - u - v) * c[0, 2] + u * c[1, 2] + v * c[2, 2]))
+        cos_camera = -_dot3(normal, d)
+        if cos_camera < 0:  # a sheet's back
+            normal = (-normal[0], -normal[1], -normal[2])
+            cos_camera = -cos_camera
+        to_proj, distance = _unit3((proj_centre[0] - point[0], proj_centre[1] - point[1],
+                                    proj_centre[2] - point[2]))
+        x, y, depth_p = instrument.pinhole_pixel(point, proj_rotation, proj_translation, fx, fy,
+                                                 cx, cy)
+        in_frustum[i] = (depth_p > 0) & (x >= 0) & (x < width) & (y >= 0) & (y < height)
+        xp[i] = x
+        xp_image[p] = x
+        for k in range(3):
+            points[i, k] = point[k]
+            towards_projector[i, k] = point[k] + 0.05 * to_proj[k]
+            towards_projector[i, 3 + k] = to_proj[k] * (distance - 0.1)
+        geometry[0, i] = cos_camera
+        geometry[1, i] = _dot3(normal, to_proj)
+        geometry[2, i] = -_dot3(to_proj, d)
+        geometry[3, i] = distance
+        geometry[4, i] = t * (d[0] * axis[0] + d[1] * axis[1] + d[2] * axis[2])
+
+
+@jit
+def _dot3(a, b):
+    return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
+
+
+@jit
+def _unit3(a):
+    """A 3-vector (tuple) scaled to unit length (left as it is if zero), and its length."""
+    length = np.sqrt(_dot3(a, a))
+    scale = 1.0 / length if length > 0 else 1.0
+    return (a[0] * scale, a[1] * scale, a[2] * scale), length
+
+
+@jit
+def _fringe_slope(start, stop, pixels, image, slope):
+    """|∇x_p| (projector px per camera px) at ``pixels`` of the x_p ``image`` (h, w), NaN
+    where the part's outline leaves a pixel without a neighbour (as ``np.gradient``)."""
+    h, w = image.shape
+    for i in range(start, stop):
+        r, c = divmod(pixels[i], w)
+        gx = ((image[r, c + 1] - image[r, c - 1]) / 2 if 0 < c < w - 1
+              else image[r, 1] - image[r, 0] if c == 0 else image[r, c] - image[r, c - 1])
+        gy = ((image[r + 1, c] - image[r - 1, c]) / 2 if 0 < r < h - 1
+              else image[1, c] - image[0, c] if r == 0 else image[r, c] - image[r - 1, c])
+        slope[i] = np.hypot(gx, gy)
+
+
+@jit
+def _shade(start, stop, geometry, in_frustum, blocked, region, materials, slope, xp, counts,
+           proj_width, ambient_dn, white_dn, reference_mm, lens, lit, levels, amplitude, phases):
+    """Per hit pixel: whether the projector lights it, its ambient and full-white levels (DN,
+    Phong with the region's true material, Eqn 2.11), and per fringe level (``counts`` across
+    the projector) the amplitude b the camera keeps after the pixel aperture and the defocus
+    blur of the thin lens, and the projected phase 2π·count·x_p/W."""
+    focal, focus, aperture, pitch = lens
+    for i in range(start, stop):
+        cos_camera, cos_projector, l_dot_v, distance, depth = geometry[:, i]
+        ka, kd, ks, n, albedo = materials[region[i]]
+        lit[i] = in_frustum[i] & (not blocked[i]) & (cos_projector > 0)
+        white = (instrument.projector_white(cos_projector, cos_camera, l_dot_v, distance, kd, ks,
+                                            n, albedo, white_dn, reference_mm)
+                 if lit[i] else 0.0)
+        levels[0, i] = ambient_dn * ka * albedo
+        levels[1, i] = white
+        blur = instrument.blur_circle_px(depth, focal, focus, aperture, pitch)
+        for level in range(len(counts)):
+            frequency = counts[level] / proj_width
+            amplitude[level, i] = white / 2 * instrument.pixel_and_disc_mtf(
+                frequency * slope[i], blur)
+            phases[level, i] = 2 * np.pi * frequency * xp[i]
+
+
+def _process_images(sums: dict, pixels, nominal, tc: TaskConstraints, sensor: SensorConfig,
+                    proj, shots: int) -> dict:
+    """The image processor at each hit pixel: decode, unwrap, judge, triangulate (Eqn 2.5).
+
+    Returns
+    -------
+    dict
+        ``code`` (n,) uint8 (valid until focus; grazing is judged after), ``points`` (n, 3)
+        measured with the ``nominal`` pose (mm, base frame), ``depth`` (n,) along the camera
+        axis (mm), ``sigma_mm`` (n,) the estimated σ along the ray and ``modulation_dn`` (n,)
+        the finest level's modulation B.
+    """
+    n = len(pixels)
+    out = {"code": np.empty(n, np.uint8), "points": np.empty((n, 3)), "depth": np.empty(n),
+           "sigma_mm": np.empty(n), "modulation_dn": np.empty(n)}
+    in_ranges(_decode_and_triangulate, n, pixels, _sensor_rays(tc), sums["black"], sums["white"],
+              sums["level"], sums["sin"], sums["cos"], sums["saturated"],
+              np.array(sensor.fringe_counts, float), sensor.phase_steps, shots,
+              np.ascontiguousarray(nominal[:3, :3]), nominal[:3, 3].copy(),
+              *instrument.projector_planes(nominal, proj), proj.cx, proj.fx, float(proj.width),
+              _judgement(sensor), np.array(tc.focus_limits_mm, float),
+              np.array(instrument.camera_noise(sensor)),
+              out["code"], out["points"], out["depth"], out["sigma_mm"], out["modulation_dn"])
+    return out
+
+
+@jit
+def _decode_and_triangulate(start, stop, pixels, rays, black, white, level_sum, sin_sums,
+                            cos_sums, saturated, counts, steps, shots, rotation, origin, x_axis,
+                            z_axis, centre, proj_cx, proj_fx, proj_width, judgement, focus,
+                            noise, code, points, depth, sigma_mm, modulation_dn):
+    """Per hit pixel: wrapped phase per level and its modulation (N-step decoding), the finest
+    phase unwrapped coarse to fine, the cause (:func:`_pixel_cause`), the point where the
+    camera ray meets the decoded projector column's plane (Eqn 2.5) and its σ along the ray
+    from σ_φ = √2·σ_I/(√(M·N)·B) through the change of distance per projector column."""
+    levels = len(counts)
+    to_column = proj_width / (2 * np.pi * counts[-1])
+    for i in range(start, stop):
+        phase = fringe.wrapped_phase(sin_sums[0, i], cos_sums[0, i])
+        residual = 0.0
+        for level in range(1, levels):
+            phase, off = fringe.finer_order(
+                phase, fringe.wrapped_phase(sin_sums[level, i], cos_sums[level, i]),
+                counts[level] / counts[level - 1])
+            residual = max(residual, off)
+        b = fringe.modulation(sin_sums[-1, i], cos_sums[-1, i], steps, shots)
+        column = phase * to_column
+        mean_level = level_sum[i] / (levels * steps * shots)
+        modulation_dn[i] = b
+        code[i] = _pixel_cause(b, residual, (white[i] - black[i]) / shots, mean_level,
+                               saturated[i], *judgement)
+        ray = rays[pixels[i]]
+        direction = (rotation[0, 0] * ray[0] + rotation[0, 1] * ray[1] + rotation[0, 2] * ray[2],
+                     rotation[1, 0] * ray[0] + rotation[1, 1] * ray[1] + rotation[1, 2] * ray[2],
+                     rotation[2, 0] * ray[0] + rotation[2, 1] * ray[1] + rotation[2, 2] * ray[2])
+        distance = instrument.ray_plane_distance(origin, direction, column, x_axis, z_axis,
+                                                 centre, proj_cx, proj_fx)
+        for k in range(3):
+            points[i, k] = origin[k] + distance * direction[k]
+        depth[i] = distance * ray[2]
+        if code[i] == VALID and not (focus[0] <= depth[i] <= focus[1]):
+            code[i] = OUT_OF_FOCUS
+        if code[i] != VALID:  # σ is for the points the sensor keeps
+            sigma_mm[i] = np.nan
+            continue
+        sigma_column = instrument.phase_noise(
+            b, instrument.noise_sigma_dn(mean_level, noise[0], noise[1], noise[2]), steps,
+            shots) * to_column
+        step = abs(instrument.ray_plane_distance(origin, direction, column + 0.5, x_axis,
+                                                 z_axis, centre, proj_cx, proj_fx)
+                   - instrument.ray_plane_distance(origin, direction, column - 0.5, x_axis,
+                                                   z_axis, centre, proj_cx, proj_fx))
+        sigma_mm[i] = step * sigma_column
+
+
+def _judgement(sensor: SensorConfig) -> tuple[float, float, float, float]:
+    """The image processor's thresholds: minimum modulation (DN), largest unwrapping
+    disagreement (rad), shadow and background levels (DN)."""
+    return (sensor.min_modulation_dn, sensor.max_unwrap_residual * np.pi, sensor.shadow_dn,
+            sensor.background_dn)
+
+
+@jit
+def _pixel_cause(b_fine, residual, light, level, saturated, min_modulation_dn, max_residual,
+                 shadow_dn, background_dn):
+    """The image processor's cause at one pixel, from the pixel's own images only.
 
     Steps at full scale mean glare; no projector light (white minus black) means shadow, or
     background when nothing is lit at all; weak modulation, or fringe levels that disagree,
     mean low contrast. Focus and grazing are judged after triangulation.
     """
-    code = np.full(len(b_fine), VALID, np.uint8)
-    code[(b_fine < sensor.min_modulation_dn)
-         | (residual > sensor.max_unwrap_residual * np.pi)] = LOW_CONTRAST
-    no_light = light < sensor.shadow_dn
-    code[no_light] = SHADOW
-    code[no_light & (level < sensor.background_dn)] = BACKGROUND
-    code[saturated > 0] = GLARE
-    return code
+    if saturated > 0:
+        return GLARE
+    if light < shadow_dn:
+        return BACKGROUND if level < background_dn else SHADOW
+    if b_fine < min_modulation_dn or residual > max_residual:
+        return LOW_CONTRAST
+    return VALID
 
 
-def _image_gradient(values, pixels, shape) -> np.ndarray:
-    """(n,) float: |∇values| over the image grid at ``pixels`` (values per pixel)."""
-    image = np.full(shape[0] * shape[1], np.nan)
-    image[pixels] = values
-    image = image.reshape(shape)
-    gy, gx = np.gradient(image)
-    slope = np.hypot(gx, gy).ravel()[pixels]
-    # no neighbour on one side (the part's outline): the typical slope stands in
-    missing = ~np.isfinite(slope)
-    if missing.any():
-        slope[missing] = np.nanmedian(slope) if np.isfinite(slope).any() else 1.0
-    return slope
+_causes = ufunc(_pixel_cause, 9, numba.uint8)
 
 
-def _extreme_cosine(phase, steps: int) -> np.ndarray:
-    """(n,) float: max over the N steps of cos(φ + δ_k), the brightest step's share of b."""
+def _verdict(b_fine, residual, light, level, saturated, sensor: SensorConfig) -> np.ndarray:
+    """(n,) uint8: :func:`_pixel_cause` at every pixel, from (n,) arrays of its images."""
+    return _causes(b_fine, residual, light, level, saturated, *_judgement(sensor))
+
+
+@jit
+def _extreme_cosine(phase, steps):
+    """max over the N steps of cos(φ + δ_k), the brightest step's share of b."""
     spacing = 2 * np.pi / steps
     r = np.mod(phase, spacing)
-    return np.cos(np.minimum(r, spacing - r))
+    return np.cos(min(r, spacing - r))
 
 
-def _expose(ambient, full_white, amplitude, phases, sensor: SensorConfig, shots, rng) -> dict:
+def _expose(light: _Light, sensor: SensorConfig, shots, rng) -> dict:
     """Take M shots of the black, white and N-step fringe images; sum what decoding needs.
 
     A camera frame is the clean level plus read and shot noise, clipped at 0 and full scale and
@@ -375,106 +543,204 @@ def _expose(ambient, full_white, amplitude, phases, sensor: SensorConfig, shots,
     Returns
     -------
     dict of (n,) float
-        ``black``, ``white`` and ``level`` (sums over frames), ``sin`` and ``cos`` (lists per
-        level of Σ I·sin δ, Σ I·cos δ), ``saturated`` (frames at full scale) and ``peak`` (the
+        ``black``, ``white`` and ``level`` (sums over frames), ``sin`` and ``cos`` ((L, n): per
+        level Σ I·sin δ, Σ I·cos δ), ``saturated`` (frames at full scale) and ``peak`` (the
         brightest noiseless fringe frame).
     """
-    full = sensor.full_scale_dn
-    offset = ambient + full_white / 2
-    peak = np.max([offset + b * _extreme_cosine(p, sensor.phase_steps)
-                   for b, p in zip(amplitude, phases)], axis=0)
-    trough = np.min([offset - b * _extreme_cosine(p + np.pi, sensor.phase_steps)
-                     for b, p in zip(amplitude, phases)], axis=0)
-    # saturation must be seen where it can happen (4σ); clipping at 0 from 2σ away biases a
-    # frame by under 0.01σ, far below its noise
-    near_limit = ((peak + 4 * instrument.intensity_sigma_dn(peak, sensor) >= full)
-                  | (trough - 2 * instrument.intensity_sigma_dn(trough, sensor) <= 0))
-    out = {"peak": peak, "black": 0.0, "white": 0.0}
-    for _ in range(shots):  # the black and white frames, always exposed frame by frame
-        out["black"] = out["black"] + _frame(ambient, sensor, rng)
-        out["white"] = out["white"] + _frame(ambient + full_white, sensor, rng)
-    # each kind of exposure in pieces on several threads (numpy releases the GIL in its loops),
-    # each piece with its own child generator
-    jobs = [(index, expose) for mask, expose in ((near_limit, _frames), (~near_limit, _sums))
-            for index in np.array_split(np.flatnonzero(mask), PIECES // 2)]
-    with concurrent.futures.ThreadPoolExecutor(THREADS) as pool:
-        results = list(pool.map(
-            lambda job: job[1](offset[job[0]], [b[job[0]] for b in amplitude],
-                               [p[job[0]] for p in phases], sensor, shots, job[2]),
-            [(index, expose, child) for (index, expose), child in zip(jobs, rng.spawn(len(jobs)))]))
-    for (index, _), got in zip(jobs, results):
-        for key, value in got.items():
-            if isinstance(value, list):
-                out.setdefault(key, [np.zeros(len(offset), np.float32) for _ in value])
-                for whole, piece in zip(out[key], value):
-                    whole[index] = piece
-            else:
-                out.setdefault(key, np.zeros(len(offset), np.float32))[index] = value
+    offset = light.ambient + light.full_white / 2
+    n = len(offset)
+    peak, near_limit = np.empty(n, np.float32), np.empty(n, np.bool_)
+    in_ranges(_limits, n, offset, light.amplitude, light.phases, sensor.phase_steps,
+              sensor.full_scale_dn, np.array(instrument.camera_noise(sensor)), peak, near_limit)
+    out = {"peak": peak, "black": np.empty(n, np.float32), "white": np.empty(n, np.float32),
+           **_new_sums(n, len(light.amplitude))}
+    # each kind of exposure in pieces on the kernel threads, each piece with its own child
+    # generator, each writing its own pixels of the sums
+    fringes = (offset, light.amplitude, light.phases)
+    jobs = []
+    for expose, pixels in (
+            (functools.partial(_black_and_white, light.ambient, light.full_white), np.arange(n)),
+            (functools.partial(_frames, *fringes), np.flatnonzero(near_limit)),
+            (functools.partial(_sums, *fringes), np.flatnonzero(~near_limit))):
+        jobs += [(index, expose) for index in np.array_split(pixels, PIECES // 2)]
+    run_all([functools.partial(expose, sensor, shots, child, index, out)
+             for (index, expose), child in zip(jobs, rng.spawn(len(jobs)))])
     return out
+
+
+def _black_and_white(ambient, full_white, sensor: SensorConfig, shots, rng, index, out) -> None:
+    """M shots of the black frame and the full-white frame at pixels ``index`` (m,), summed
+    into ``out["black"]`` and ``out["white"]`` (n,) (DN)."""
+    z = rng.standard_normal((len(index), 2 * shots), dtype=np.float32)
+    read_variance, gain, _ = instrument.camera_noise(sensor)
+    _black_and_white_kernel(np.asarray(index, np.int64), ambient, full_white, z,
+                            sensor.full_scale_dn, read_variance, gain, out["black"],
+                            out["white"])
+
+
+@jit
+def _black_and_white_kernel(index, ambient, full_white, z, full_dn, read_variance, gain, black,
+                            white):
+    """:func:`_black_and_white`: frames read by :func:`_camera_dn` with noise ``z`` (m, 2M)."""
+    shots = z.shape[1] // 2
+    for j in range(len(index)):
+        i = index[j]
+        dark, lit = 0.0, 0.0
+        for shot in range(shots):
+            dark += _camera_dn(ambient[i], z[j, 2 * shot], full_dn, read_variance, gain)
+            lit += _camera_dn(ambient[i] + full_white[i], z[j, 2 * shot + 1], full_dn,
+                              read_variance, gain)
+        black[i], white[i] = dark, lit
+
+
+@jit
+def _limits(start, stop, offset, amplitude, phases, steps, full_dn, noise, peak, near_limit):
+    """Per pixel: the brightest noiseless fringe frame (DN), and whether some frame comes
+    within 4σ of full scale or 2σ of zero (where a frame can clip)."""
+    for i in range(start, stop):
+        brightest, darkest = -np.inf, np.inf
+        for level in range(len(amplitude)):
+            b, p = amplitude[level, i], phases[level, i]
+            bright = _extreme_cosine(p, steps)
+            # with N even, φ + π is φ shifted by N/2 steps: the darkest step mirrors the brightest
+            dark = bright if steps % 2 == 0 else _extreme_cosine(p + np.pi, steps)
+            brightest = max(brightest, offset[i] + b * bright)
+            darkest = min(darkest, offset[i] - b * dark)
+        peak[i] = brightest
+        # saturation must be seen where it can happen (4σ); clipping at 0 from 2σ away biases
+        # a frame by under 0.01σ, far below its noise
+        near_limit[i] = (
+            brightest + 4 * instrument.noise_sigma_dn(brightest, noise[0], noise[1], noise[2])
+            >= full_dn
+            or darkest - 2 * instrument.noise_sigma_dn(darkest, noise[0], noise[1], noise[2])
+            <= 0)
+
+
+def _new_sums(n: int, levels: int) -> dict:
+    """Room for the fringe sums of n pixels and ``levels`` fringe levels (float32), each pixel
+    to be written by one exposure."""
+    return {"level": np.empty(n, np.float32), "saturated": np.zeros(n, np.float32),
+            "sin": np.empty((levels, n), np.float32), "cos": np.empty((levels, n), np.float32)}
+
+
+@jit
+def _camera_dn(clean, z, full_dn, read_variance, gain):
+    """One camera reading (DN) of a ``clean`` level with standard normal noise ``z``: read
+    and shot noise, clipped to [0, full scale], rounded (the rounding adds its own noise)."""
+    noisy = clean + instrument.noise_sigma_dn(clean, read_variance, gain, 0.0) * z
+    return np.rint(min(max(noisy, 0.0), full_dn))
+
+
+_camera_reading = ufunc(_camera_dn, 5)
 
 
 def _frame(clean, sensor: SensorConfig, rng) -> np.ndarray:
     """One camera frame: ``clean`` (n,) DN plus noise, clipped to [0, full scale], rounded."""
-    # the rounding below adds the quantisation noise itself
-    noisy = clean + instrument.intensity_sigma_dn(clean, sensor, quantised=False) * \
-        rng.standard_normal(clean.shape, dtype=np.float32)
-    return np.rint(np.clip(noisy, 0.0, sensor.full_scale_dn))
+    read_variance, gain, _ = instrument.camera_noise(sensor)
+    return _camera_reading(clean, rng.standard_normal(np.shape(clean), dtype=np.float32),
+                           sensor.full_scale_dn, read_variance, gain)
 
 
-def _frames(offset, amplitude, phases, sensor: SensorConfig, shots, rng) -> dict:
-    """The fringe sums of :func:`_expose`, frame by frame (noise, clipping, quantisation)."""
-    deltas = fringe.shifts(sensor.phase_steps)
-    cos_phase, sin_phase = [np.cos(p) for p in phases], [np.sin(p) for p in phases]
-    zero = np.zeros(len(offset))
-    out = {"level": zero, "saturated": zero, "sin": [zero] * len(phases),
-           "cos": [zero] * len(phases)}
-    for _ in range(shots):  # frames, not pixels: each line below is vectorised
-        for level, (b, c, s) in enumerate(zip(amplitude, cos_phase, sin_phase)):
-            for delta in deltas:
-                image = _frame(offset + b * (c * np.cos(delta) - s * np.sin(delta)), sensor, rng)
-                out["saturated"] = out["saturated"] + (image >= sensor.full_scale_dn)
-                out["level"] = out["level"] + image
-                out["sin"][level] = out["sin"][level] + image * np.sin(delta)
-                out["cos"][level] = out["cos"][level] + image * np.cos(delta)
+def _frames(offset, amplitude, phases, sensor: SensorConfig, shots, rng, index=None,
+            out=None) -> dict:
+    """The fringe sums of :func:`_expose`, frame by frame (noise, clipping, quantisation).
+
+    Parameters
+    ----------
+    offset : (n,) float32
+        Fringe offset a (DN).
+    amplitude, phases : (L, n) float32, or L arrays (n,)
+        Fringe amplitude b (DN) and projected phase φ (rad) per level.
+    index : (m,) int, optional
+        The pixels to expose (default all); ``out`` (from :func:`_new_sums`) receives them.
+    """
+    amplitude, phases, index, out = _sums_args(offset, amplitude, phases, index, out)
+    steps = sensor.phase_steps
+    z = rng.standard_normal((len(index), shots * len(amplitude) * steps), dtype=np.float32)
+    read_variance, gain, _ = instrument.camera_noise(sensor)
+    _frames_kernel(index, offset, amplitude, phases, fringe.shifts(steps), z,
+                   sensor.full_scale_dn, read_variance, gain, out["level"], out["saturated"],
+                   out["sin"], out["cos"])
     return out
 
 
-def _sums(offset, amplitude, phases, sensor: SensorConfig, shots, rng) -> dict:
+def _sums_args(offset, amplitude, phases, index, out):
+    amplitude = np.ascontiguousarray(amplitude, np.float32).reshape(-1, len(offset))
+    phases = np.ascontiguousarray(phases, np.float32).reshape(-1, len(offset))
+    index = np.arange(len(offset)) if index is None else np.asarray(index, np.int64)
+    return amplitude, phases, index, out or _new_sums(len(offset), len(amplitude))
+
+
+@jit
+def _frames_kernel(index, offset, amplitude, phases, deltas, z, full_dn, read_variance, gain,
+                   level_sum, saturated, sin_sums, cos_sums):
+    """For pixels ``index``: I = a + b·cos(φ + δ) per shot, level and step, read with noise
+    ``z`` (m, M·L·N) by :func:`_camera_dn`, summed into ``level_sum``, ``saturated`` (frames
+    at full scale), ``sin_sums`` and ``cos_sums`` (L, n) (Σ I·sin δ, Σ I·cos δ)."""
+    levels, steps = len(amplitude), len(deltas)
+    shots = z.shape[1] // (levels * steps)
+    for j in range(len(index)):
+        i = index[j]
+        total, full = 0.0, 0.0
+        for level in range(levels):
+            b, c, s = amplitude[level, i], np.cos(phases[level, i]), np.sin(phases[level, i])
+            sin_sum, cos_sum = 0.0, 0.0
+            for shot in range(shots):
+                for k in range(steps):
+                    clean = offset[i] + b * (c * np.cos(deltas[k]) - s * np.sin(deltas[k]))
+                    image = _camera_dn(clean, z[j, (shot * levels + level) * steps + k],
+                                       full_dn, read_variance, gain)
+                    full += image >= full_dn
+                    total += image
+                    sin_sum += image * np.sin(deltas[k])
+                    cos_sum += image * np.cos(deltas[k])
+            sin_sums[level, i], cos_sums[level, i] = sin_sum, cos_sum
+        level_sum[i], saturated[i] = total, full
+
+
+def _sums(offset, amplitude, phases, sensor: SensorConfig, shots, rng, index=None,
+          out=None) -> dict:
     """The fringe sums of :func:`_expose` drawn as Gaussians, for pixels no frame clips.
 
     Σ_k I_k·sin δ_k over N steps and M shots has mean −(N·M/2)·b·sin φ and variance
     M·Σ_k σ²(I_k)·sin² δ_k; likewise for cos, with covariance M·Σ_k σ²(I_k)·sin δ_k·cos δ_k
-    (zero unless N = 3). The level sum's small correlation with them is left out.
+    (zero unless N = 3). The level sum's small correlation with them is left out. Arguments
+    as :func:`_frames`.
     """
-    def gauss(mean, variance):
-        return mean + np.sqrt(variance) * rng.standard_normal(mean.shape, dtype=np.float32)
-
-    def var(clean):
-        return shots * instrument.intensity_sigma_dn(clean, sensor) ** 2
-
-    n, m = sensor.phase_steps, shots
-    deltas = fringe.shifts(n)
-    out = {"level": gauss(len(phases) * n * m * offset, len(phases) * n * var(offset)),
-           "saturated": np.zeros(len(offset)), "sin": [], "cos": []}
+    amplitude, phases, index, out = _sums_args(offset, amplitude, phases, index, out)
+    deltas = fringe.shifts(sensor.phase_steps)
     # σ²(I) is affine in I, so each variance is that at the offset plus g·b times a
     # trigonometric sum over the steps: Σ w(δ)·cos(φ + δ) = cos φ·Σ w cos δ − sin φ·Σ w sin δ
-    gain = m * sensor.full_scale_dn / sensor.full_well_e
-    base = var(offset)
-    weights = {"ss": np.sin(deltas) ** 2, "cc": np.cos(deltas) ** 2,
-               "sc": np.sin(deltas) * np.cos(deltas)}
-    for b, p in zip(amplitude, phases):
-        c, s = np.cos(p), np.sin(p)
-        v_ss, v_cc, v_sc = (
-            base * wt.sum() + gain * b * (c * (wt * np.cos(deltas)).sum()
-                                          - s * (wt * np.sin(deltas)).sum())
-            for wt in weights.values())
-        z1 = rng.standard_normal(len(offset), dtype=np.float32)
-        z2 = rng.standard_normal(len(offset), dtype=np.float32)
-        a = np.sqrt(v_ss)
-        out["sin"].append(-n * m / 2 * b * s + a * z1)
-        out["cos"].append(n * m / 2 * b * c + v_sc / a * z1 + np.sqrt(
-            np.maximum(v_cc - v_sc ** 2 / v_ss, 0.0)) * z2)
+    weights = np.array([np.sin(deltas) ** 2, np.cos(deltas) ** 2, np.sin(deltas) * np.cos(deltas)])
+    trig = np.column_stack([weights.sum(axis=1), weights @ np.cos(deltas),
+                            weights @ np.sin(deltas)])  # rows ss, cc, sc
+    z = rng.standard_normal((len(index), 1 + 2 * len(amplitude)), dtype=np.float32)
+    _sums_kernel(index, offset, amplitude, phases, trig, sensor.phase_steps, shots, z,
+                 np.array(instrument.camera_noise(sensor)), out["level"], out["sin"], out["cos"])
     return out
+
+
+@jit
+def _sums_kernel(index, offset, amplitude, phases, trig, steps, shots, z, noise, level_sum,
+                 sin_sums, cos_sums):
+    """For pixels ``index``: the level sum and, per level, the correlated Gaussian pair
+    (Σ I·sin δ, Σ I·cos δ) of :func:`_sums`, from standard normals ``z`` (m, 1 + 2L)."""
+    levels, n, m = len(amplitude), steps, shots
+    gain = m * noise[1]  # M shots of σ²(I) = read² + g·I + 1/12
+    for j in range(len(index)):
+        i = index[j]
+        base = m * instrument.noise_sigma_dn(offset[i], noise[0], noise[1], noise[2]) ** 2
+        level_sum[i] = levels * n * m * offset[i] + np.sqrt(levels * n * base) * z[j, 0]
+        for level in range(levels):
+            b, c, s = amplitude[level, i], np.cos(phases[level, i]), np.sin(phases[level, i])
+            v_ss = base * trig[0, 0] + gain * b * (c * trig[0, 1] - s * trig[0, 2])
+            v_cc = base * trig[1, 0] + gain * b * (c * trig[1, 1] - s * trig[1, 2])
+            v_sc = base * trig[2, 0] + gain * b * (c * trig[2, 1] - s * trig[2, 2])
+            z1, z2 = z[j, 1 + 2 * level], z[j, 2 + 2 * level]
+            a = np.sqrt(v_ss)
+            sin_sums[level, i] = -n * m / 2 * b * s + a * z1
+            cos_sums[level, i] = (n * m / 2 * b * c + v_sc / a * z1
+                                  + np.sqrt(max(v_cc - v_sc ** 2 / v_ss, 0.0)) * z2)
 
 
 def _display_images(light: _Light, sensor: SensorConfig, rng, shape):
@@ -493,36 +759,26 @@ def _to_image(values, pixels, shape) -> np.ndarray:
     return image.reshape(shape)
 
 
-def _unit(vectors):
-    """(n, 3) vectors scaled to unit length, and their lengths (n,)."""
-    length = np.sqrt(np.einsum("ij,ij->i", vectors, vectors))
-    return vectors / np.where(length > 0, length, 1.0)[:, None], length
+@jit
+def _one_sided(behind, here, ahead, step):
+    """Depth slope (mm per pixel) over ``step`` pixels at one pixel, on the pixel's own face.
 
-
-def _one_sided(z, known, step: int, axis: int):
-    """Depth slope per pixel over ``step`` pixels along ``axis``, on the pixel's own face.
-
-    On a smooth surface the forward and backward slopes agree and their mean (a central
-    difference) is used. Near an edge of the part they do not: one of the two crosses it, and
-    the flatter one, which stays on the pixel's own face, is used, so creases and steps do not
-    bend the normals of their neighbours. Returns the slope (h, w) in mm per pixel and where
-    it exists.
+    ``behind``, ``here``, ``ahead`` are the depths ``step`` pixels back, at the pixel and
+    ``step`` pixels on (NaN where not measured). On a smooth surface the forward and backward
+    slopes agree and their mean (a central difference) is used. Near an edge of the part they
+    do not: one of the two crosses it, and the flatter one, which stays on the pixel's own
+    face, is used, so creases and steps do not bend the normals of their neighbours. NaN where
+    neither exists.
     """
-    forward = np.full_like(z, np.nan)
-    backward = np.full_like(z, np.nan)
-    ahead = [slice(None)] * 2
-    here = [slice(None)] * 2
-    ahead[axis], here[axis] = slice(step, None), slice(None, -step)
-    ahead, here = tuple(ahead), tuple(here)
-    valid = np.where(known, z, np.nan)
-    forward[here] = (valid[ahead] - valid[here]) / step
-    backward[ahead] = (valid[ahead] - valid[here]) / step
+    forward, backward = (ahead - here) / step, (here - behind) / step
+    if np.isnan(forward):
+        return backward
+    if np.isnan(backward):
+        return forward
     # noise alone moves a smoothed slope by a few hundredths of a mm per pixel
-    agree = np.abs(forward - backward) <= 0.25 * np.maximum(np.abs(forward), np.abs(backward)) + 0.05
-    flatter = np.where(np.abs(forward) <= np.abs(backward), forward, backward)
-    flatter = np.where(np.isnan(forward), backward, np.where(np.isnan(backward), forward, flatter))
-    slope = np.where(agree, (forward + backward) / 2, flatter)
-    return slope, np.isfinite(slope)
+    if abs(forward - backward) <= 0.25 * max(abs(forward), abs(backward)) + 0.05:
+        return (forward + backward) / 2
+    return forward if abs(forward) <= abs(backward) else backward
 
 
 def _grazing(depth, pixels, shape, cam, proj, tc: TaskConstraints, stride: int = 4):
@@ -541,7 +797,7 @@ def _grazing(depth, pixels, shape, cam, proj, tc: TaskConstraints, stride: int =
 
     Returns
     -------
-    normals : (m, 3) float
+    normals : (m, 3) float32
         Unit normals toward the camera, in the sensor frame; NaN where undefined.
     grazing : (m,) bool
     """
@@ -553,24 +809,50 @@ def _grazing(depth, pixels, shape, cam, proj, tc: TaskConstraints, stride: int =
     z, mask = z.reshape(h, w), mask.reshape(h, w)
     weight = cv2.blur(mask, (5, 5))
     smooth = cv2.blur(z * mask, (5, 5)) / np.maximum(weight, 1e-6)
-    z_u, ok_u = _one_sided(smooth, mask > 0, stride, axis=1)
-    z_v, ok_v = _one_sided(smooth, mask > 0, stride, axis=0)
-    ray = _sensor_rays(tc)[pixels]
-    x, y = ray[:, 0] / ray[:, 2], ray[:, 1] / ray[:, 2]  # (u - cx)/fx and (v - cy)/fy
-    zu, zv, zz = z_u.ravel()[pixels], z_v.ravel()[pixels], smooth.ravel()[pixels]
-    tangent_u = np.column_stack([x * zu + zz / np.float32(cam.fx), y * zu, zu])
-    tangent_v = np.column_stack([x * zv, y * zv + zz / np.float32(cam.fy), zv])
-    normal, length = _unit(np.cross(tangent_v, tangent_u))
-    ok = ok_u.ravel()[pixels] & ok_v.ravel()[pixels] & (length > 0)
-    to_camera = -ray
-    normal *= np.where(np.einsum("ij,ij->i", normal, to_camera) < 0, -1, 1).astype(
-        np.float32)[:, None]
-    point = ray * (zz / ray[:, 2])[:, None]  # zz is depth along the axis, not range
-    to_proj, _ = _unit(proj.centre.astype(np.float32) - point)
-    cos2, cos1 = np.cos(np.radians([tc.theta2_deg, tc.theta1_deg]))
-    grazing = ok & ((np.einsum("ij,ij->i", normal, to_camera) < cos2)
-                    | (np.einsum("ij,ij->i", normal, to_proj) < cos1))
-    return np.where(ok[:, None], normal, np.nan), grazing
+    smooth[mask == 0] = np.nan  # only measured pixels have a depth
+    normals, grazing = np.empty((len(pixels), 3), np.float32), np.empty(len(pixels), np.bool_)
+    in_ranges(_depth_normals, len(pixels), pixels, smooth, stride, _sensor_rays(tc),
+              float(cam.fx), float(cam.fy), proj.centre.astype(float),
+              np.cos(np.radians([tc.theta2_deg, tc.theta1_deg])), normals, grazing)
+    return normals, grazing
+
+
+@jit
+def _depth_normals(start, stop, pixels, smooth, stride, rays, fx, fy, proj_centre, cosines,
+                   normals, grazing):
+    """Per measured pixel: the normal of the smoothed depth map ``smooth`` (h, w) (mm, NaN
+    where not measured) from its slopes (:func:`_one_sided`) and the pinhole tangents, turned
+    toward the camera; grazing where it is beyond θ2 of the camera or θ1 of the projector
+    (``cosines`` = cos θ2, cos θ1)."""
+    h, w = smooth.shape
+    for j in range(start, stop):
+        r, c = divmod(pixels[j], w)
+        zz = smooth[r, c]
+        z_u = _one_sided(smooth[r, c - stride] if c >= stride else np.nan, zz,
+                         smooth[r, c + stride] if c + stride < w else np.nan, stride)
+        z_v = _one_sided(smooth[r - stride, c] if r >= stride else np.nan, zz,
+                         smooth[r + stride, c] if r + stride < h else np.nan, stride)
+        ray = (np.float64(rays[pixels[j], 0]), np.float64(rays[pixels[j], 1]),
+               np.float64(rays[pixels[j], 2]))
+        x, y = ray[0] / ray[2], ray[1] / ray[2]  # (u - cx)/fx and (v - cy)/fy
+        tangent_u = (x * z_u + zz / fx, y * z_u, z_u)
+        tangent_v = (x * z_v, y * z_v + zz / fy, z_v)
+        normal, length = _unit3((tangent_v[1] * tangent_u[2] - tangent_v[2] * tangent_u[1],
+                                 tangent_v[2] * tangent_u[0] - tangent_v[0] * tangent_u[2],
+                                 tangent_v[0] * tangent_u[1] - tangent_v[1] * tangent_u[0]))
+        if not (np.isfinite(z_u) and np.isfinite(z_v) and length > 0):
+            for k in range(3):
+                normals[j, k] = np.nan
+            grazing[j] = False
+            continue
+        if _dot3(normal, ray) > 0:  # turned away from the camera
+            normal = (-normal[0], -normal[1], -normal[2])
+        to_proj, _ = _unit3((proj_centre[0] - ray[0] * zz / ray[2],  # zz: depth, not range
+                             proj_centre[1] - ray[1] * zz / ray[2],
+                             proj_centre[2] - ray[2] * zz / ray[2]))
+        for k in range(3):
+            normals[j, k] = normal[k]
+        grazing[j] = (-_dot3(normal, ray) < cosines[0]) or (_dot3(normal, to_proj) < cosines[1])
 
 
 def _true_causes(light: _Light, peak, tc: TaskConstraints, sensor: SensorConfig) -> np.ndarray:

@@ -13,13 +13,21 @@ from __future__ import annotations
 import dataclasses
 import math
 
+import llvmlite.binding
+import numba
 import numpy as np
-import scipy.special
+from numba.extending import get_cython_function_address
 
-from core.reflectance import phong
-
+from core.compiled import jit, ufunc
 from core.constraints import TaskConstraints
+from core.reflectance import phong_level
 from core.settings import need, need_finite, setting
+
+# scipy's Bessel J1 (Cephes), called by symbol name so that numba can cache the code calling it
+llvmlite.binding.add_symbol("scipy_special_j1", get_cython_function_address(
+    "scipy.special.cython_special", "j1"))
+_bessel_j1 = numba.types.ExternalFunction("scipy_special_j1",
+                                          numba.types.float64(numba.types.float64))
 
 
 @dataclasses.dataclass(frozen=True)
@@ -145,12 +153,34 @@ def project(points, pose: np.ndarray, device: Pinhole):
     depth : (n,) float
         Distance along the device's axis (mm); not positive means behind it.
     """
-    local = (np.asarray(points) - pose[:3, 3]) @ pose[:3, :3]  # into the sensor frame
-    p = (local - device.centre) @ device.rotation
-    depth = p[:, 2]
-    with np.errstate(divide="ignore", invalid="ignore"):
-        return (device.cx + device.fx * p[:, 0] / depth, device.cy + device.fy * p[:, 1] / depth,
-                depth)
+    points = np.ascontiguousarray(points, float).reshape(-1, 3)
+    out = np.empty((3, len(points)))
+    _project_points(points, *device_transform(pose, device), device.fx, device.fy, device.cx,
+                    device.cy, out)
+    return out[0], out[1], out[2]
+
+
+def device_transform(pose: np.ndarray, device: Pinhole):
+    """(3, 3) and (3,) float: device-from-base rotation and translation, q = R·p + t (mm)."""
+    rotation = device.rotation.T @ pose[:3, :3].T
+    return rotation, -rotation @ pose[:3, 3] - device.rotation.T @ device.centre
+
+
+@jit
+def pinhole_pixel(point, rotation, translation, fx, fy, cx, cy):
+    """Pinhole projection of one base-frame ``point`` (3,): pixel x, y and depth (mm)."""
+    q0 = rotation[0, 0] * point[0] + rotation[0, 1] * point[1] + rotation[0, 2] * point[2]
+    q1 = rotation[1, 0] * point[0] + rotation[1, 1] * point[1] + rotation[1, 2] * point[2]
+    q2 = rotation[2, 0] * point[0] + rotation[2, 1] * point[1] + rotation[2, 2] * point[2]
+    depth = q2 + translation[2]
+    return cx + fx * (q0 + translation[0]) / depth, cy + fy * (q1 + translation[1]) / depth, depth
+
+
+@jit
+def _project_points(points, rotation, translation, fx, fy, cx, cy, out):
+    for i in range(len(points)):
+        out[0, i], out[1, i], out[2, i] = pinhole_pixel(points[i], rotation, translation, fx, fy,
+                                                        cx, cy)
 
 
 def triangulate(origin, directions, column, pose: np.ndarray, proj: Pinhole):
@@ -173,13 +203,43 @@ def triangulate(origin, directions, column, pose: np.ndarray, proj: Pinhole):
     (n,) float
         Distance along each ray to the point (mm); the point is ``origin + s * direction``.
     """
-    t = (np.asarray(column) - proj.cx) / proj.fx
-    # the plane x - t z = 0 in projector coordinates; its normal in the base frame
+    directions = np.ascontiguousarray(directions, float).reshape(-1, 3)
+    column = np.ascontiguousarray(column, float).reshape(-1)
+    out = np.empty(len(directions))
+    _triangulate_rays(np.asarray(origin, float), directions, column,
+                      *projector_planes(pose, proj), proj.cx, proj.fx, out)
+    return out
+
+
+def projector_planes(pose: np.ndarray, proj: Pinhole):
+    """The projector's x and z axes and its centre in the base frame, (3,) float each."""
     rotation = pose[:3, :3] @ proj.rotation
-    normal = rotation[:, 0][None, :] - t[:, None] * rotation[:, 2][None, :]
-    centre = pose[:3, :3] @ proj.centre + pose[:3, 3]
-    with np.errstate(divide="ignore", invalid="ignore"):
-        return (normal @ centre - normal @ origin) / np.einsum("ij,ij->i", normal, directions)
+    return (np.ascontiguousarray(rotation[:, 0]), np.ascontiguousarray(rotation[:, 2]),
+            pose[:3, :3] @ proj.centre + pose[:3, 3])
+
+
+@jit
+def ray_plane_distance(origin, direction, column, x_axis, z_axis, centre, cx, fx):
+    """Distance (mm) along one camera ray to the plane of projector column x_p (Eqn 2.5).
+
+    The column's plane is x − t·z = 0 in projector coordinates, t = (x_p − cx)/fx; its normal
+    in the base frame is x_axis − t·z_axis.
+    """
+    t = (column - cx) / fx
+    reach = 0.0
+    along = 0.0
+    for k in range(3):
+        normal = x_axis[k] - t * z_axis[k]
+        reach += normal * (centre[k] - origin[k])
+        along += normal * direction[k]
+    return reach / along
+
+
+@jit
+def _triangulate_rays(origin, directions, column, x_axis, z_axis, centre, cx, fx, out):
+    for i in range(len(directions)):
+        out[i] = ray_plane_distance(origin, directions[i], column[i], x_axis, z_axis, centre,
+                                    cx, fx)
 
 
 def defocus_blur_px(depth_mm, tc: TaskConstraints) -> np.ndarray:
@@ -188,10 +248,23 @@ def defocus_blur_px(depth_mm, tc: TaskConstraints) -> np.ndarray:
     c(z) = A·f·|z − s| / (z·(s − f)), A = f/N, divided by the pixel pitch; it equals the
     circle of confusion exactly at the focus limits D1 and D2 (Eqn 2.4).
     """
-    f, s = tc.focal_length_mm, tc.focus_distance_mm
-    a = f / tc.f_number
-    z = np.asarray(depth_mm, float)
-    return a * f * np.abs(z - s) / (z * (s - f)) / tc.pixel_pitch_mm
+    return _blur_circle(depth_mm, *lens(tc))
+
+
+def lens(tc: TaskConstraints) -> tuple[float, float, float, float]:
+    """Focal length f, focused distance s, aperture diameter A = f/N (mm) and pixel pitch (mm)."""
+    return (tc.focal_length_mm, tc.focus_distance_mm, tc.focal_length_mm / tc.f_number,
+            tc.pixel_pitch_mm)
+
+
+@jit
+def blur_circle_px(depth_mm, focal_mm, focus_mm, aperture_mm, pitch_mm):
+    """c(z) of :func:`defocus_blur_px` at one depth (px)."""
+    return (aperture_mm * focal_mm * abs(depth_mm - focus_mm)
+            / (depth_mm * (focus_mm - focal_mm)) / pitch_mm)
+
+
+_blur_circle = ufunc(blur_circle_px, 5)
 
 
 def modulation_transfer(frequency, blur_px) -> np.ndarray:
@@ -200,25 +273,55 @@ def modulation_transfer(frequency, blur_px) -> np.ndarray:
     The product of the pixel's box aperture (sinc) and a uniform defocus disc of diameter
     ``blur_px`` (2·J1(πbν)/(πbν)); aliasing and blur both lower modulation.
     """
-    nu = np.abs(np.asarray(frequency))
-    x = np.pi * np.asarray(blur_px) * nu
-    safe = np.where(x > 1e-6, x, 1.0)
-    disc = np.where(x > 1e-6, 2 * scipy.special.j1(safe) / safe, 1.0)
-    return np.abs(np.sinc(nu) * disc)
+    return _modulation(frequency, blur_px)
+
+
+@jit
+def pixel_and_disc_mtf(frequency, blur_px):
+    """:func:`modulation_transfer` at one frequency (cycles/px) and blur diameter (px)."""
+    nu = abs(frequency)
+    x = np.pi * blur_px * nu
+    disc = 2 * _bessel_j1(x) / x if x > 1e-6 else 1.0
+    box = np.sin(np.pi * nu) / (np.pi * nu) if nu != 0 else 1.0
+    return abs(box * disc)
+
+
+_modulation = ufunc(pixel_and_disc_mtf, 2)
 
 
 def intensity_sigma_dn(level_dn, sensor: SensorConfig, quantised: bool = True) -> np.ndarray:
     """σ_I (DN) of one frame at mean ``level_dn``: read and shot noise, and the rounding to
     whole DN (variance 1/12) unless ``quantised`` is False."""
-    gain = sensor.full_scale_dn / sensor.full_well_e  # DN per electron
-    return np.sqrt(sensor.read_noise_dn ** 2 + np.maximum(level_dn, 0) * gain
-                   + (1 / 12 if quantised else 0.0))
+    return _noise(level_dn, *camera_noise(sensor, quantised))
+
+
+def camera_noise(sensor: SensorConfig, quantised: bool = True) -> tuple[float, float, float]:
+    """Read noise variance (DN²), gain (DN per electron) and rounding variance (DN²)."""
+    return (sensor.read_noise_dn ** 2, sensor.full_scale_dn / sensor.full_well_e,
+            1 / 12 if quantised else 0.0)
+
+
+@jit
+def noise_sigma_dn(level_dn, read_variance, gain, rounding_variance):
+    """σ_I of :func:`intensity_sigma_dn` at one level (DN)."""
+    return np.sqrt(read_variance + max(level_dn, 0.0) * gain + rounding_variance)
+
+
+_noise = ufunc(noise_sigma_dn, 4)
 
 
 def phase_sigma(modulation_dn, sigma_dn, steps: int, shots: int) -> np.ndarray:
     """σ_φ = √2·σ_I / (√(M·N)·B): phase noise of N-step phase shifting, M shots (Surrel 1997)."""
-    return np.sqrt(2.0) * np.asarray(sigma_dn) / (np.sqrt(shots * steps) *
-                                                   np.asarray(modulation_dn))
+    return _phase_noise(modulation_dn, sigma_dn, steps, shots)
+
+
+@jit
+def phase_noise(modulation_dn, sigma_dn, steps, shots):
+    """σ_φ of :func:`phase_sigma` at one pixel (rad)."""
+    return np.sqrt(2.0) * sigma_dn / (np.sqrt(shots * steps) * modulation_dn)
+
+
+_phase_noise = ufunc(phase_noise, 4)
 
 
 def projector_light(normals, to_projector, to_camera, distance_mm, material: dict,
@@ -243,8 +346,27 @@ def projector_light(normals, to_projector, to_camera, distance_mm, material: dic
     (n,) float
         The white-minus-black level, before the camera's noise.
     """
-    level = sensor.projector_dn * sensor.exposure
-    return phong(normals, to_projector, to_camera, distance_mm, 0.0, material["kd"],
-                 material["ks"], material["n"], material["albedo"], ambient=0.0, diffuse=level,
-                 specular=level * (np.asarray(material["n"]) + 2) / 2,
-                 reference_mm=float(np.hypot(sensor.baseline_mm, tc.standoff_mm)))
+    return _projector_white(np.einsum("ij,ij->i", normals, to_projector),
+                            np.einsum("ij,ij->i", normals, to_camera),
+                            np.einsum("ij,ij->i", to_projector, to_camera), distance_mm,
+                            material["kd"], material["ks"], material["n"], material["albedo"],
+                            *projector_level(tc, sensor))
+
+
+def projector_level(tc: TaskConstraints, sensor: SensorConfig) -> tuple[float, float]:
+    """Full white (DN on an ideal white matte surface, face on) and its reference distance
+    (mm), from the projector to the point on the camera axis at S."""
+    return (sensor.projector_dn * sensor.exposure,
+            float(np.hypot(sensor.baseline_mm, tc.standoff_mm)))
+
+
+@jit
+def projector_white(n_dot_l, n_dot_v, l_dot_v, distance_mm, kd, ks, n, albedo, level,
+                    reference_mm):
+    """:func:`projector_light` at one point, from the cosines between N, L (to the projector)
+    and V (to the camera)."""
+    return phong_level(n_dot_l, n_dot_v, l_dot_v, distance_mm, 0.0, kd, ks, n, albedo, 0.0,
+                       level, level * (n + 2) / 2, reference_mm)
+
+
+_projector_white = ufunc(projector_white, 10)

@@ -170,9 +170,13 @@ class World:
         """The true Phong coefficients at part-frame points (n, 3) mm: ka, kd, ks, n, albedo,
         each (n,) float."""
         index = self.region_index(points)
-        table = {f.name: np.array([getattr(m, f.name) for _, _, m in self.regions])
-                 for f in dataclasses.fields(PhongMaterial)}
-        return {name: column[index] for name, column in table.items()}
+        table = self.material_table()
+        return {f.name: table[index, k] for k, f in enumerate(dataclasses.fields(PhongMaterial))}
+
+    def material_table(self) -> np.ndarray:
+        """(regions, 5) float: each region's ka, kd, ks, n, albedo (rows as ``region_index``)."""
+        return np.array([[getattr(m, f.name) for f in dataclasses.fields(PhongMaterial)]
+                         for _, _, m in self.regions], float)
 
     def deviation_at(self, points) -> np.ndarray:
         """(n,) float: the as-built offset along the outward normal at part-frame points (mm)."""
