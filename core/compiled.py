@@ -3,19 +3,40 @@
 Each formula of the instrument is written once, as a scalar function compiled by :func:`jit`.
 Γ's kernels call it inside their loops over pixels; :func:`ufunc` turns the same source into a
 numpy ufunc for callers that hold arrays (the planner, the tests). Compiled code is cached
-on disk, so the compile cost is paid once per machine.
+on disk, so the compile cost is paid once per machine (and again after the source changes).
 """
 
 from __future__ import annotations
 
 import concurrent.futures
+import hashlib
 import os
+from pathlib import Path
 
 import numba
 import numpy as np
 
 THREADS = max(1, min(4, os.cpu_count() or 1))
 _POOL = concurrent.futures.ThreadPoolExecutor(THREADS, thread_name_prefix="kernel")
+
+
+def _cache_dir() -> str:
+    """numba's cache folder, named for the source of every module with compiled code.
+
+    A kernel has the scalar formulas it calls from other modules compiled into it, and numba
+    checks only the kernel's own file for changes; a folder per source version keeps a
+    changed formula from running stale.
+    """
+    here = Path(__file__).parent
+    digest = hashlib.sha1(Path(__file__).read_bytes())
+    for path in sorted(here.rglob("*.py")):
+        if b"core.compiled" in (source := path.read_bytes()):
+            digest.update(source)
+    return os.path.join(numba.config.CACHE_DIR or here / "__pycache__",
+                        f"numba-{digest.hexdigest()[:12]}")
+
+
+numba.config.CACHE_DIR = _cache_dir()
 
 
 def jit(function):
