@@ -212,7 +212,8 @@ def measure(ws: WorldScene, viewpoint: Viewpoint, tc: TaskConstraints,
     seen = _process_images(sums, pixels, nominal, tc, sensor, proj, viewpoint.shots)
     code = seen["code"]
     kept = np.flatnonzero(code == VALID)
-    est_normals, grazing = _grazing(seen["depth"][kept], pixels[kept], shape, cam, proj, tc)
+    est_normals, grazing = _grazing(seen["depth"][kept], pixels[kept], shape, cam, proj, tc,
+                                    nominal[:3, :3])
     code[kept[grazing]] = GRAZING
 
     valid = code == VALID
@@ -221,7 +222,7 @@ def measure(ws: WorldScene, viewpoint: Viewpoint, tc: TaskConstraints,
     true_causes = np.full(cam.height * cam.width, BACKGROUND, np.uint8)
     true_causes[pixels] = _true_causes(light, sums["peak"], tc, sensor)
     return Scan(viewpoint, seen["points"][valid], seen["sigma_mm"][valid],
-                seen["modulation_dn"][valid], est_normals[~grazing] @ nominal[:3, :3].T,
+                seen["modulation_dn"][valid], est_normals[~grazing],
                 pixels[valid], causes.reshape(shape), true_causes.reshape(shape), true_pose,
                 *images, time.perf_counter() - start)
 
@@ -781,7 +782,8 @@ def _one_sided(behind, here, ahead, step):
     return forward if abs(forward) <= abs(backward) else backward
 
 
-def _grazing(depth, pixels, shape, cam, proj, tc: TaskConstraints, stride: int = 4):
+def _grazing(depth, pixels, shape, cam, proj, tc: TaskConstraints, rotation,
+             stride: int = 4):
     """Normals from the sensor's own depth map, and whether they exceed θ1 or θ2.
 
     The depth image (distance along the optical axis) is smoothed over 5 x 5 measured pixels
@@ -794,11 +796,13 @@ def _grazing(depth, pixels, shape, cam, proj, tc: TaskConstraints, stride: int =
     ----------
     depth : (m,) float
         Measured depth z (mm, sensor frame) at row-major ``pixels`` (m,) of an image ``shape``.
+    rotation : (3, 3) float
+        Base-from-sensor rotation the sensor believes (nominal).
 
     Returns
     -------
-    normals : (m, 3) float32
-        Unit normals toward the camera, in the sensor frame; NaN where undefined.
+    normals : (m, 3) float
+        Unit normals toward the camera, in the base frame; NaN where undefined.
     grazing : (m,) bool
     """
     h, w = shape
@@ -810,20 +814,22 @@ def _grazing(depth, pixels, shape, cam, proj, tc: TaskConstraints, stride: int =
     weight = cv2.blur(mask, (5, 5))
     smooth = cv2.blur(z * mask, (5, 5)) / np.maximum(weight, 1e-6)
     smooth[mask == 0] = np.nan  # only measured pixels have a depth
-    normals, grazing = np.empty((len(pixels), 3), np.float32), np.empty(len(pixels), np.bool_)
+    normals, grazing = np.empty((len(pixels), 3)), np.empty(len(pixels), np.bool_)
     in_ranges(_depth_normals, len(pixels), pixels, smooth, stride, _sensor_rays(tc),
               float(cam.fx), float(cam.fy), proj.centre.astype(float),
-              np.cos(np.radians([tc.theta2_deg, tc.theta1_deg])), normals, grazing)
+              np.cos(np.radians([tc.theta2_deg, tc.theta1_deg])), np.ascontiguousarray(rotation),
+              normals, grazing)
     return normals, grazing
 
 
 @jit
 def _depth_normals(start, stop, pixels, smooth, stride, rays, fx, fy, proj_centre, cosines,
-                   normals, grazing):
+                   rotation, normals, grazing):
     """Per measured pixel: the normal of the smoothed depth map ``smooth`` (h, w) (mm, NaN
     where not measured) from its slopes (:func:`_one_sided`) and the pinhole tangents, turned
     toward the camera; grazing where it is beyond θ2 of the camera or θ1 of the projector
-    (``cosines`` = cos θ2, cos θ1)."""
+    (``cosines`` = cos θ2, cos θ1). The normal is kept turned into the base frame by
+    ``rotation``."""
     h, w = smooth.shape
     for j in range(start, stop):
         r, c = divmod(pixels[j], w)
@@ -851,7 +857,8 @@ def _depth_normals(start, stop, pixels, smooth, stride, rays, fx, fy, proj_centr
                              proj_centre[1] - ray[1] * zz / ray[2],
                              proj_centre[2] - ray[2] * zz / ray[2]))
         for k in range(3):
-            normals[j, k] = normal[k]
+            normals[j, k] = (rotation[k, 0] * normal[0] + rotation[k, 1] * normal[1]
+                             + rotation[k, 2] * normal[2])
         grazing[j] = (-_dot3(normal, ray) < cosines[0]) or (_dot3(normal, to_proj) < cosines[1])
 
 
