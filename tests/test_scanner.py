@@ -290,3 +290,21 @@ def test_bad_views_raise_the_clear_error():
         measure(ws, looking_at([0, 0, -8.0], [0, 0, -1], 1.0), TC)
     with pytest.raises(InputError, match="shots"):
         down_at(600.0, shots=-2)
+
+
+def test_the_same_seed_gives_the_same_scan_on_any_number_of_threads(monkeypatch):
+    from core import compiled
+
+    part, world = load_sample("step_block")
+    ws = build_world_scene(part, world)
+    bounds = part.placed().bounds
+    view = down_at(600.0, (bounds[:, 0].mean(), 0.0, bounds[1, 2]))
+    scans = []
+    for threads in (1, 2, 3):
+        monkeypatch.setattr(compiled, "THREADS", threads)
+        scans.append(measure(ws, view, TC, rng=12))
+    for scan in scans[1:]:
+        np.testing.assert_array_equal(scan.causes, scans[0].causes)
+        np.testing.assert_array_equal(scan.points, scans[0].points)
+        np.testing.assert_array_equal(scan.sigma_mm, scans[0].sigma_mm)
+        np.testing.assert_array_equal(scan.normals, scans[0].normals)
