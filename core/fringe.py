@@ -52,7 +52,8 @@ def decode_phase(sin_sum, cos_sum, steps: int, shots: int = 1):
 @jit
 def wrapped_phase(sin_sum, cos_sum):
     """φ of :func:`decode_phase` at one pixel, in [0, 2π)."""
-    return np.mod(np.arctan2(-sin_sum, cos_sum), 2 * np.pi)
+    phase = np.arctan2(-np.float64(sin_sum), np.float64(cos_sum))  # in (−π, π]
+    return phase if phase >= 0 else phase + 2 * np.pi  # np.mod(phase, 2π), without a division
 
 
 @jit

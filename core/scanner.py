@@ -526,7 +526,7 @@ def _verdict(b_fine, residual, light, level, saturated, sensor: SensorConfig) ->
 def _extreme_cosine(phase, steps):
     """max over the N steps of cos(φ + δ_k), the brightest step's share of b."""
     spacing = 2 * np.pi / steps
-    r = np.mod(phase, spacing)
+    r = phase - spacing * np.floor(phase / spacing)  # φ mod 2π/N
     return np.cos(min(r, spacing - r))
 
 
