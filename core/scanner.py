@@ -572,24 +572,22 @@ def _expose(light: _Light, sensor: SensorConfig, shots, rng) -> dict:
 def _black_and_white(ambient, full_white, sensor: SensorConfig, shots, rng, index, out) -> None:
     """M shots of the black frame and the full-white frame at pixels ``index`` (m,), summed
     into ``out["black"]`` and ``out["white"]`` (n,) (DN)."""
-    z = rng.standard_normal((len(index), 2 * shots), dtype=np.float32)
     read_variance, gain, _ = instrument.camera_noise(sensor)
-    _black_and_white_kernel(np.asarray(index, np.int64), ambient, full_white, z,
+    _black_and_white_kernel(np.asarray(index, np.int64), ambient, full_white, shots, rng,
                             sensor.full_scale_dn, read_variance, gain, out["black"],
                             out["white"])
 
 
 @jit
-def _black_and_white_kernel(index, ambient, full_white, z, full_dn, read_variance, gain, black,
-                            white):
-    """:func:`_black_and_white`: frames read by :func:`_camera_dn` with noise ``z`` (m, 2M)."""
-    shots = z.shape[1] // 2
+def _black_and_white_kernel(index, ambient, full_white, shots, rng, full_dn, read_variance,
+                            gain, black, white):
+    """:func:`_black_and_white`: frames read by :func:`_camera_dn`, noise drawn from ``rng``."""
     for j in range(len(index)):
         i = index[j]
         dark, lit = 0.0, 0.0
-        for shot in range(shots):
-            dark += _camera_dn(ambient[i], z[j, 2 * shot], full_dn, read_variance, gain)
-            lit += _camera_dn(ambient[i] + full_white[i], z[j, 2 * shot + 1], full_dn,
+        for _ in range(shots):
+            dark += _camera_dn(ambient[i], rng.standard_normal(), full_dn, read_variance, gain)
+            lit += _camera_dn(ambient[i] + full_white[i], rng.standard_normal(), full_dn,
                               read_variance, gain)
         black[i], white[i] = dark, lit
 
@@ -656,12 +654,10 @@ def _frames(offset, amplitude, phases, sensor: SensorConfig, shots, rng, index=N
         The pixels to expose (default all); ``out`` (from :func:`_new_sums`) receives them.
     """
     amplitude, phases, index, out = _sums_args(offset, amplitude, phases, index, out)
-    steps = sensor.phase_steps
-    z = rng.standard_normal((len(index), shots * len(amplitude) * steps), dtype=np.float32)
     read_variance, gain, _ = instrument.camera_noise(sensor)
-    _frames_kernel(index, offset, amplitude, phases, fringe.shifts(steps), z,
-                   sensor.full_scale_dn, read_variance, gain, out["level"], out["saturated"],
-                   out["sin"], out["cos"])
+    _frames_kernel(index, offset, amplitude, phases, fringe.shifts(sensor.phase_steps), shots,
+                   rng, sensor.full_scale_dn, read_variance, gain, out["level"],
+                   out["saturated"], out["sin"], out["cos"])
     return out
 
 
@@ -673,24 +669,23 @@ def _sums_args(offset, amplitude, phases, index, out):
 
 
 @jit
-def _frames_kernel(index, offset, amplitude, phases, deltas, z, full_dn, read_variance, gain,
-                   level_sum, saturated, sin_sums, cos_sums):
-    """For pixels ``index``: I = a + b·cos(φ + δ) per shot, level and step, read with noise
-    ``z`` (m, M·L·N) by :func:`_camera_dn`, summed into ``level_sum``, ``saturated`` (frames
-    at full scale), ``sin_sums`` and ``cos_sums`` (L, n) (Σ I·sin δ, Σ I·cos δ)."""
+def _frames_kernel(index, offset, amplitude, phases, deltas, shots, rng, full_dn, read_variance,
+                   gain, level_sum, saturated, sin_sums, cos_sums):
+    """For pixels ``index``: I = a + b·cos(φ + δ) per shot, level and step, read by
+    :func:`_camera_dn` with noise drawn from ``rng``, summed into ``level_sum``, ``saturated``
+    (frames at full scale), ``sin_sums`` and ``cos_sums`` (L, n) (Σ I·sin δ, Σ I·cos δ)."""
     levels, steps = len(amplitude), len(deltas)
-    shots = z.shape[1] // (levels * steps)
     for j in range(len(index)):
         i = index[j]
         total, full = 0.0, 0.0
         for level in range(levels):
             b, c, s = amplitude[level, i], np.cos(phases[level, i]), np.sin(phases[level, i])
             sin_sum, cos_sum = 0.0, 0.0
-            for shot in range(shots):
+            for _ in range(shots):
                 for k in range(steps):
                     clean = offset[i] + b * (c * np.cos(deltas[k]) - s * np.sin(deltas[k]))
-                    image = _camera_dn(clean, z[j, (shot * levels + level) * steps + k],
-                                       full_dn, read_variance, gain)
+                    image = _camera_dn(clean, rng.standard_normal(), full_dn, read_variance,
+                                       gain)
                     full += image >= full_dn
                     total += image
                     sin_sum += image * np.sin(deltas[k])
@@ -715,29 +710,29 @@ def _sums(offset, amplitude, phases, sensor: SensorConfig, shots, rng, index=Non
     weights = np.array([np.sin(deltas) ** 2, np.cos(deltas) ** 2, np.sin(deltas) * np.cos(deltas)])
     trig = np.column_stack([weights.sum(axis=1), weights @ np.cos(deltas),
                             weights @ np.sin(deltas)])  # rows ss, cc, sc
-    z = rng.standard_normal((len(index), 1 + 2 * len(amplitude)), dtype=np.float32)
-    _sums_kernel(index, offset, amplitude, phases, trig, sensor.phase_steps, shots, z,
+    _sums_kernel(index, offset, amplitude, phases, trig, sensor.phase_steps, shots, rng,
                  np.array(instrument.camera_noise(sensor)), out["level"], out["sin"], out["cos"])
     return out
 
 
 @jit
-def _sums_kernel(index, offset, amplitude, phases, trig, steps, shots, z, noise, level_sum,
+def _sums_kernel(index, offset, amplitude, phases, trig, steps, shots, rng, noise, level_sum,
                  sin_sums, cos_sums):
     """For pixels ``index``: the level sum and, per level, the correlated Gaussian pair
-    (Σ I·sin δ, Σ I·cos δ) of :func:`_sums`, from standard normals ``z`` (m, 1 + 2L)."""
+    (Σ I·sin δ, Σ I·cos δ) of :func:`_sums`, from standard normals drawn from ``rng``."""
     levels, n, m = len(amplitude), steps, shots
     gain = m * noise[1]  # M shots of σ²(I) = read² + g·I + 1/12
     for j in range(len(index)):
         i = index[j]
         base = m * instrument.noise_sigma_dn(offset[i], noise[0], noise[1], noise[2]) ** 2
-        level_sum[i] = levels * n * m * offset[i] + np.sqrt(levels * n * base) * z[j, 0]
+        level_sum[i] = (levels * n * m * offset[i]
+                        + np.sqrt(levels * n * base) * rng.standard_normal())
         for level in range(levels):
             b, c, s = amplitude[level, i], np.cos(phases[level, i]), np.sin(phases[level, i])
             v_ss = base * trig[0, 0] + gain * b * (c * trig[0, 1] - s * trig[0, 2])
             v_cc = base * trig[1, 0] + gain * b * (c * trig[1, 1] - s * trig[1, 2])
             v_sc = base * trig[2, 0] + gain * b * (c * trig[2, 1] - s * trig[2, 2])
-            z1, z2 = z[j, 1 + 2 * level], z[j, 2 + 2 * level]
+            z1, z2 = rng.standard_normal(), rng.standard_normal()
             a = np.sqrt(v_ss)
             sin_sums[level, i] = -n * m / 2 * b * s + a * z1
             cos_sums[level, i] = (n * m / 2 * b * c + v_sc / a * z1
