@@ -212,18 +212,20 @@ def measure(ws: WorldScene, viewpoint: Viewpoint, tc: TaskConstraints,
     seen = _process_images(sums, pixels, nominal, tc, sensor, proj, viewpoint.shots)
     code = seen["code"]
     kept = np.flatnonzero(code == VALID)
-    est_normals, grazing = _grazing(seen["depth"][kept], pixels[kept], shape, cam, proj, tc,
-                                    nominal[:3, :3])
+    est_normals, grazing = _grazing(seen["depth"].take(kept), pixels.take(kept), shape, cam,
+                                    proj, tc, nominal[:3, :3])
     code[kept[grazing]] = GRAZING
 
-    valid = code == VALID
+    # (indices, not boolean masks: taking rows by index is several times faster)
+    flat = np.flatnonzero(~grazing)
+    valid = kept.take(flat)
     causes = np.full(cam.height * cam.width, BACKGROUND, np.uint8)
     causes[pixels] = code
     true_causes = np.full(cam.height * cam.width, BACKGROUND, np.uint8)
     true_causes[pixels] = _true_causes(light, sums["peak"], tc, sensor)
-    return Scan(viewpoint, seen["points"][valid], seen["sigma_mm"][valid],
-                seen["modulation_dn"][valid], est_normals[~grazing],
-                pixels[valid], causes.reshape(shape), true_causes.reshape(shape), true_pose,
+    return Scan(viewpoint, seen["points"].take(valid, axis=0), seen["sigma_mm"].take(valid),
+                seen["modulation_dn"].take(valid), est_normals.take(flat, axis=0),
+                pixels.take(valid), causes.reshape(shape), true_causes.reshape(shape), true_pose,
                 *images, time.perf_counter() - start)
 
 
@@ -777,6 +779,13 @@ def _one_sided(behind, here, ahead, step):
     return forward if abs(forward) <= abs(backward) else backward
 
 
+@jit
+def _depth_at(smooth, measured, r, c):
+    """The smoothed depth at pixel (r, c), NaN outside the image or where nothing was measured."""
+    inside = 0 <= r < smooth.shape[0] and 0 <= c < smooth.shape[1]
+    return smooth[r, c] if inside and measured[r, c] > 0 else np.nan
+
+
 def _grazing(depth, pixels, shape, cam, proj, tc: TaskConstraints, rotation,
              stride: int = 4):
     """Normals from the sensor's own depth map, and whether they exceed θ1 or θ2.
@@ -807,10 +816,9 @@ def _grazing(depth, pixels, shape, cam, proj, tc: TaskConstraints, rotation,
     mask[pixels] = 1.0
     z, mask = z.reshape(h, w), mask.reshape(h, w)
     weight = cv2.blur(mask, (5, 5))
-    smooth = cv2.blur(z * mask, (5, 5)) / np.maximum(weight, 1e-6)
-    smooth[mask == 0] = np.nan  # only measured pixels have a depth
+    smooth = cv2.blur(z, (5, 5)) / np.maximum(weight, 1e-6)  # z is 0 where not measured
     normals, grazing = np.empty((len(pixels), 3)), np.empty(len(pixels), np.bool_)
-    in_ranges(_depth_normals, len(pixels), pixels, smooth, stride, _sensor_rays(tc),
+    in_ranges(_depth_normals, len(pixels), pixels, smooth, mask, stride, _sensor_rays(tc),
               float(cam.fx), float(cam.fy), proj.centre.astype(float),
               np.cos(np.radians([tc.theta2_deg, tc.theta1_deg])), np.ascontiguousarray(rotation),
               normals, grazing)
@@ -818,10 +826,11 @@ def _grazing(depth, pixels, shape, cam, proj, tc: TaskConstraints, rotation,
 
 
 @jit
-def _depth_normals(start, stop, pixels, smooth, stride, rays, fx, fy, proj_centre, cosines,
-                   rotation, normals, grazing):
-    """Per measured pixel: the normal of the smoothed depth map ``smooth`` (h, w) (mm, NaN
-    where not measured) from its slopes (:func:`_one_sided`) and the pinhole tangents, turned
+def _depth_normals(start, stop, pixels, smooth, measured, stride, rays, fx, fy, proj_centre,
+                   cosines, rotation, normals, grazing):
+    """Per measured pixel: the normal of the smoothed depth map ``smooth`` (h, w) (mm; pixels
+    where ``measured`` (h, w) is 0 have none) from its slopes (:func:`_one_sided`) and the
+    pinhole tangents, turned
     toward the camera; grazing where it is beyond θ2 of the camera or θ1 of the projector
     (``cosines`` = cos θ2, cos θ1). The normal is kept turned into the base frame by
     ``rotation``."""
@@ -829,10 +838,10 @@ def _depth_normals(start, stop, pixels, smooth, stride, rays, fx, fy, proj_centr
     for j in range(start, stop):
         r, c = divmod(pixels[j], w)
         zz = smooth[r, c]
-        z_u = _one_sided(smooth[r, c - stride] if c >= stride else np.nan, zz,
-                         smooth[r, c + stride] if c + stride < w else np.nan, stride)
-        z_v = _one_sided(smooth[r - stride, c] if r >= stride else np.nan, zz,
-                         smooth[r + stride, c] if r + stride < h else np.nan, stride)
+        z_u = _one_sided(_depth_at(smooth, measured, r, c - stride), zz,
+                         _depth_at(smooth, measured, r, c + stride), stride)
+        z_v = _one_sided(_depth_at(smooth, measured, r - stride, c), zz,
+                         _depth_at(smooth, measured, r + stride, c), stride)
         ray = (np.float64(rays[pixels[j], 0]), np.float64(rays[pixels[j], 1]),
                np.float64(rays[pixels[j], 2]))
         x, y = ray[0] / ray[2], ray[1] / ray[2]  # (u - cx)/fx and (v - cy)/fy
@@ -859,12 +868,28 @@ def _depth_normals(start, stop, pixels, smooth, stride, rays, fx, fy, proj_centr
 
 def _true_causes(light: _Light, peak, tc: TaskConstraints, sensor: SensorConfig) -> np.ndarray:
     """The simulator's truth per hit pixel, in the same order of precedence as the sensor."""
-    near, far = tc.focus_limits_mm
-    cos2, cos1 = np.cos(np.radians([tc.theta2_deg, tc.theta1_deg]))
-    code = np.full(len(light.lit), VALID, np.uint8)
-    code[(light.cos_camera < cos2) | (light.cos_projector < cos1)] = GRAZING
-    code[(light.depth < near) | (light.depth > far)] = OUT_OF_FOCUS
-    code[light.amplitude[-1] < sensor.min_modulation_dn] = LOW_CONTRAST
-    code[~light.lit] = SHADOW
-    code[light.lit & (peak >= sensor.full_scale_dn)] = GLARE
-    return code
+    return _truths(light.lit, peak, light.amplitude[-1], light.depth, light.cos_camera,
+                   light.cos_projector, sensor.full_scale_dn, sensor.min_modulation_dn,
+                   *tc.focus_limits_mm, *np.cos(np.radians([tc.theta2_deg, tc.theta1_deg])))
+
+
+@jit
+def _true_cause(lit, peak, b_fine, depth, cos_camera, cos_projector, full_dn, min_modulation_dn,
+                near, far, cos2, cos1):
+    """Why one pixel is lost, from the world's truth: no projector light (shadow), a
+    saturated fringe frame (glare), too little fringe amplitude, depth beyond the focus
+    limits, or incidence beyond θ2 (camera) or θ1 (projector)."""
+    if not lit:
+        return SHADOW
+    if peak >= full_dn:
+        return GLARE
+    if b_fine < min_modulation_dn:
+        return LOW_CONTRAST
+    if depth < near or depth > far:
+        return OUT_OF_FOCUS
+    if cos_camera < cos2 or cos_projector < cos1:
+        return GRAZING
+    return VALID
+
+
+_truths = ufunc(_true_cause, 12, numba.uint8)
