@@ -779,13 +779,6 @@ def _one_sided(behind, here, ahead, step):
     return forward if abs(forward) <= abs(backward) else backward
 
 
-@jit
-def _depth_at(smooth, measured, r, c):
-    """The smoothed depth at pixel (r, c), NaN outside the image or where nothing was measured."""
-    inside = 0 <= r < smooth.shape[0] and 0 <= c < smooth.shape[1]
-    return smooth[r, c] if inside and measured[r, c] > 0 else np.nan
-
-
 def _grazing(depth, pixels, shape, cam, proj, tc: TaskConstraints, rotation,
              stride: int = 4):
     """Normals from the sensor's own depth map, and whether they exceed θ1 or θ2.
@@ -815,10 +808,11 @@ def _grazing(depth, pixels, shape, cam, proj, tc: TaskConstraints, rotation,
     z[pixels] = depth
     mask[pixels] = 1.0
     z, mask = z.reshape(h, w), mask.reshape(h, w)
-    weight = cv2.blur(mask, (5, 5))
-    smooth = cv2.blur(z, (5, 5)) / np.maximum(weight, 1e-6)  # z is 0 where not measured
+    # z is 0 where not measured; only measured pixels get a depth, the rest NaN
+    smooth = np.full((h, w), np.nan, np.float32)
+    np.divide(cv2.blur(z, (5, 5)), cv2.blur(mask, (5, 5)), out=smooth, where=mask > 0)
     normals, grazing = np.empty((len(pixels), 3)), np.empty(len(pixels), np.bool_)
-    in_ranges(_depth_normals, len(pixels), pixels, smooth, mask, stride, _sensor_rays(tc),
+    in_ranges(_depth_normals, len(pixels), pixels, smooth, stride, _sensor_rays(tc),
               float(cam.fx), float(cam.fy), proj.centre.astype(float),
               np.cos(np.radians([tc.theta2_deg, tc.theta1_deg])), np.ascontiguousarray(rotation),
               normals, grazing)
@@ -826,11 +820,10 @@ def _grazing(depth, pixels, shape, cam, proj, tc: TaskConstraints, rotation,
 
 
 @jit
-def _depth_normals(start, stop, pixels, smooth, measured, stride, rays, fx, fy, proj_centre,
-                   cosines, rotation, normals, grazing):
-    """Per measured pixel: the normal of the smoothed depth map ``smooth`` (h, w) (mm; pixels
-    where ``measured`` (h, w) is 0 have none) from its slopes (:func:`_one_sided`) and the
-    pinhole tangents, turned
+def _depth_normals(start, stop, pixels, smooth, stride, rays, fx, fy, proj_centre, cosines,
+                   rotation, normals, grazing):
+    """Per measured pixel: the normal of the smoothed depth map ``smooth`` (h, w) (mm, NaN
+    where not measured) from its slopes (:func:`_one_sided`) and the pinhole tangents, turned
     toward the camera; grazing where it is beyond θ2 of the camera or θ1 of the projector
     (``cosines`` = cos θ2, cos θ1). The normal is kept turned into the base frame by
     ``rotation``."""
@@ -838,10 +831,10 @@ def _depth_normals(start, stop, pixels, smooth, measured, stride, rays, fx, fy, 
     for j in range(start, stop):
         r, c = divmod(pixels[j], w)
         zz = smooth[r, c]
-        z_u = _one_sided(_depth_at(smooth, measured, r, c - stride), zz,
-                         _depth_at(smooth, measured, r, c + stride), stride)
-        z_v = _one_sided(_depth_at(smooth, measured, r - stride, c), zz,
-                         _depth_at(smooth, measured, r + stride, c), stride)
+        z_u = _one_sided(smooth[r, c - stride] if c >= stride else np.nan, zz,
+                         smooth[r, c + stride] if c + stride < w else np.nan, stride)
+        z_v = _one_sided(smooth[r - stride, c] if r >= stride else np.nan, zz,
+                         smooth[r + stride, c] if r + stride < h else np.nan, stride)
         ray = (np.float64(rays[pixels[j], 0]), np.float64(rays[pixels[j], 1]),
                np.float64(rays[pixels[j], 2]))
         x, y = ray[0] / ray[2], ray[1] / ray[2]  # (u - cx)/fx and (v - cy)/fy
