@@ -655,7 +655,7 @@ def _frames(offset, amplitude, phases, sensor: SensorConfig, shots, rng, index=N
     index : (m,) int, optional
         The pixels to expose (default all); ``out`` (from :func:`_new_sums`) receives them.
     """
-    amplitude, phases, index, out = _sums_args(offset, amplitude, phases, index, out)
+    offset, amplitude, phases, index, out = _sums_args(offset, amplitude, phases, index, out)
     read_variance, gain, _ = instrument.camera_noise(sensor)
     _frames_kernel(index, offset, amplitude, phases, fringe.shifts(sensor.phase_steps), shots,
                    rng, sensor.full_scale_dn, read_variance, gain, out["level"],
@@ -664,10 +664,11 @@ def _frames(offset, amplitude, phases, sensor: SensorConfig, shots, rng, index=N
 
 
 def _sums_args(offset, amplitude, phases, index, out):
+    offset = np.ascontiguousarray(offset, np.float32)
     amplitude = np.ascontiguousarray(amplitude, np.float32).reshape(-1, len(offset))
     phases = np.ascontiguousarray(phases, np.float32).reshape(-1, len(offset))
     index = np.arange(len(offset)) if index is None else np.asarray(index, np.int64)
-    return amplitude, phases, index, out or _new_sums(len(offset), len(amplitude))
+    return offset, amplitude, phases, index, out or _new_sums(len(offset), len(amplitude))
 
 
 @jit
@@ -705,7 +706,7 @@ def _sums(offset, amplitude, phases, sensor: SensorConfig, shots, rng, index=Non
     (zero unless N = 3). The level sum's small correlation with them is left out. Arguments
     as :func:`_frames`.
     """
-    amplitude, phases, index, out = _sums_args(offset, amplitude, phases, index, out)
+    offset, amplitude, phases, index, out = _sums_args(offset, amplitude, phases, index, out)
     deltas = fringe.shifts(sensor.phase_steps)
     # σ²(I) is affine in I, so each variance is that at the offset plus g·b times a
     # trigonometric sum over the steps: Σ w(δ)·cos(φ + δ) = cos φ·Σ w cos δ − sin φ·Σ w sin δ
