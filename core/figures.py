@@ -31,7 +31,7 @@ def _mesh_trace(mesh, name: str, color: str = "#b0bec5", facecolor=None, opacity
 
 
 def _scene_layout(fig: go.Figure, height: int = 560, title: str | None = None,
-                  eye=(1.8, -1.8, 1.3)) -> go.Figure:
+                  eye=(2.0, -2.0, 1.6)) -> go.Figure:
     """Equal axes in mm, the whole scene in view, the legend in a row above it."""
     fig.update_layout(
         title=title, margin={"l": 0, "r": 0, "t": 30 if title else 0, "b": 0}, height=height,
@@ -234,7 +234,7 @@ def error_map_figure(mesh, emap, tolerance_mm: float, go_no_go: bool = False,
                                    marker={"size": 5, "color": "black"}, name="worst deviations",
                                    text=[f"{w['deviation_mm']:+.3f} mm" for w in worst],
                                    textposition="top center", hoverinfo="text"))
-    return _scene_layout(go.Figure(traces), 620, eye=(0.9, -1.4, 2.0))
+    return _scene_layout(go.Figure(traces), 620, eye=(1.2, -2.0, 2.6))
 
 
 def histogram_figure(histogram: dict, tolerance_mm: float) -> go.Figure:
