@@ -107,3 +107,19 @@ def _unwrap_pixels(wrapped, counts, phase, residual):
             phase[i], off = finer_order(phase[i], wrapped[level, i],
                                         counts[level] / counts[level - 1])
             residual[i] = max(residual[i], off)
+
+
+@jit
+def phase_error(lut, phase):
+    """The phase error (rad) a look-up table ``lut`` (K,) gives at ``phase`` (rad).
+
+    ``lut[k]`` is the error at wrapped phase 2πk/K; between samples it is interpolated
+    linearly, periodic in 2π (the classic phase-error LUT of a non-linear projector).
+    """
+    k = len(lut)
+    x = phase / (2 * np.pi) * k
+    x -= k * np.floor(x / k)  # into [0, K)
+    j = min(int(x), k - 1)
+    t = x - j
+    return (1 - t) * lut[j] + t * lut[(j + 1) % k]
+

@@ -116,6 +116,9 @@ class Scan:
     fringe_image, white_image : (h, w) uint8 or None
         One fringe image (finest level, first step) and the full-white image.
     time_s : float
+    column_px : (n,) float or None
+        The decoded projector column x_p of each point (px), after the calibration's phase
+        correction if there is one: the sensor's raw measurement.
     """
 
     viewpoint: Viewpoint
@@ -130,6 +133,7 @@ class Scan:
     fringe_image: np.ndarray | None
     white_image: np.ndarray | None
     time_s: float
+    column_px: np.ndarray | None = None
 
     def counts(self, truth: bool = False) -> dict[str, int]:
         """Pixels per cause: the sensor's verdict, or the simulator's truth."""
@@ -142,6 +146,26 @@ class Scan:
 def _sensor_rays(tc: TaskConstraints) -> np.ndarray:
     """(h * w, 3) float32: the camera's unit pixel rays in the sensor frame, cached per TC."""
     return instrument.pixel_rays(instrument.camera(tc)).astype(np.float32)
+
+
+@functools.lru_cache(maxsize=4)
+def _world_rays(tc: TaskConstraints, distortion: tuple) -> np.ndarray:
+    """(h * w, 3) float32: the rays the camera really casts through its distorting lens
+    (the world's truth), cached per TC and distortion; the nominal rays when there is none."""
+    if not any(distortion):
+        return _sensor_rays(tc)
+    return instrument.lens_rays(instrument.camera(tc), distortion).astype(np.float32)
+
+
+def _mounted(proj: instrument.Pinhole, settings: WorldSettings) -> instrument.Pinhole:
+    """The projector where it really is: off along the baseline by the world's baseline
+    error and turned about the sensor's y axis by its mounting error."""
+    if not (settings.baseline_error_mm or settings.mount_error_deg):
+        return proj
+    turn = trimesh.transformations.rotation_matrix(np.radians(settings.mount_error_deg),
+                                                   [0, 1, 0])[:3, :3]
+    return dataclasses.replace(proj, rotation=turn @ proj.rotation,
+                               centre=proj.centre + [settings.baseline_error_mm, 0.0, 0.0])
 
 
 def _pose_error(settings: WorldSettings, rng: np.random.Generator) -> np.ndarray:
@@ -164,7 +188,7 @@ def _check_viewpoint(ws: WorldScene, viewpoint: Viewpoint) -> None:
 
 def measure(ws: WorldScene, viewpoint: Viewpoint, tc: TaskConstraints,
             sensor: SensorConfig | None = None, *, rng: np.random.Generator | int | None = None,
-            keep_images: bool = False) -> Scan:
+            keep_images: bool = False, calibration=None) -> Scan:
     """Γ at one viewpoint (Eqn 2.12): simulate the fringe images and reconstruct the points.
 
     Parameters
@@ -180,6 +204,9 @@ def measure(ws: WorldScene, viewpoint: Viewpoint, tc: TaskConstraints,
         Source of the pose error and the camera noise (a seed makes the scan repeatable).
     keep_images : bool
         Keep one fringe image and the white image for display.
+    calibration : core.calibration.Calibration, optional
+        The sensor's calibration: its camera rays, phase correction and per-pixel phase to
+        depth (the reference-plane model). None reconstructs with the nominal pinhole pair.
 
     Returns
     -------
@@ -188,32 +215,39 @@ def measure(ws: WorldScene, viewpoint: Viewpoint, tc: TaskConstraints,
     Raises
     ------
     InputError
-        A viewpoint inside the part, or one that sees nothing of it.
+        A viewpoint inside the part, or one that sees nothing of it; a calibration made for
+        another camera or projector.
     """
     start = time.perf_counter()
     sensor = sensor or SensorConfig()
     rng = np.random.default_rng(rng)
     _check_viewpoint(ws, viewpoint)
+    if calibration is not None:
+        calibration.check(tc, sensor)
     cam, proj = instrument.camera(tc), instrument.projector(tc, sensor)
     shape = (cam.height, cam.width)
     nominal = sensor_frame(viewpoint)
     true_pose = nominal @ _pose_error(ws.settings, rng)
 
-    light = _illuminate(ws, tc, sensor, cam, proj, true_pose)
+    light = _illuminate(ws, tc, sensor, cam, _mounted(proj, ws.settings), true_pose)
     if light is None:
         raise InputError(f"the view from {np.round(viewpoint.position, 1).tolist()} mm along "
                          f"{np.round(viewpoint.direction, 3).tolist()} sees nothing of the part; "
                          "point it at the part")
     pixels = light.pixels
-    sums = _expose(light, sensor, viewpoint.shots, rng)
-    images = (_display_images(light, sensor, rng, shape) if keep_images else (None, None))
+    gamma = ws.settings.projector_gamma
+    sums = _expose(light, sensor, viewpoint.shots, rng, gamma)
+    images = (_display_images(light, sensor, rng, shape, gamma) if keep_images
+              else (None, None))
 
     # the image processor: decode, judge each pixel from its own images, triangulate
-    seen = _process_images(sums, pixels, nominal, tc, sensor, proj, viewpoint.shots)
+    rays = _sensor_rays(tc) if calibration is None else calibration.rays
+    seen = _process_images(sums, pixels, nominal, tc, sensor, proj, viewpoint.shots,
+                           calibration)
     code = seen["code"]
     kept = np.flatnonzero(code == VALID)
     est_normals, grazing = _grazing(seen["depth"].take(kept), pixels.take(kept), shape, cam,
-                                    proj, tc, nominal[:3, :3])
+                                    proj, tc, nominal[:3, :3], rays=rays)
     code[kept[grazing]] = GRAZING
 
     # (indices, not boolean masks: taking rows by index is several times faster)
@@ -226,7 +260,7 @@ def measure(ws: WorldScene, viewpoint: Viewpoint, tc: TaskConstraints,
     return Scan(viewpoint, seen["points"].take(valid, axis=0), seen["sigma_mm"].take(valid),
                 seen["modulation_dn"].take(valid), est_normals.take(flat, axis=0),
                 pixels.take(valid), causes.reshape(shape), true_causes.reshape(shape), true_pose,
-                *images, time.perf_counter() - start)
+                *images, time.perf_counter() - start, seen["column"].take(valid))
 
 
 @dataclasses.dataclass(frozen=True)
@@ -258,7 +292,7 @@ def _illuminate(ws: WorldScene, tc, sensor: SensorConfig, cam, proj, pose) -> _L
     cast toward the projector finds the shadows; :func:`_shade` gives the Phong levels
     (Eqn 2.11) and each fringe level's amplitude after the pixel aperture and the blur.
     """
-    rays = _sensor_rays(tc)
+    rays = _world_rays(tc, ws.settings.distortion)
     origin = pose[:3, 3]
     camera_rays = np.empty((len(rays), 6), np.float32)
     in_ranges(_camera_rays, len(rays), origin, np.ascontiguousarray(pose[:3, :3]), rays,
@@ -417,8 +451,12 @@ def _shade(start, stop, geometry, in_frustum, blocked, region, materials, slope,
 
 
 def _process_images(sums: dict, pixels, nominal, tc: TaskConstraints, sensor: SensorConfig,
-                    proj, shots: int) -> dict:
+                    proj, shots: int, calibration=None) -> dict:
     """The image processor at each hit pixel: decode, unwrap, judge, triangulate (Eqn 2.5).
+
+    Without a calibration the camera ray meets the plane of the decoded projector column of
+    the nominal pinhole pair; with one, the phase is corrected by its look-up table, the ray
+    is the calibrated camera's and the depth is the pixel's own fit of depth to column.
 
     Returns
     -------
@@ -426,19 +464,25 @@ def _process_images(sums: dict, pixels, nominal, tc: TaskConstraints, sensor: Se
         ``code`` (n,) uint8 (valid until focus; grazing is judged after), ``points`` (n, 3)
         measured with the ``nominal`` pose (mm, base frame), ``depth`` (n,) along the camera
         axis (mm), ``sigma_mm`` (n,) the estimated σ along the ray and ``modulation_dn`` (n,)
-        the finest level's modulation B.
+        the finest level's modulation B, ``column`` (n,) the decoded projector column (px).
     """
     n = len(pixels)
     out = {"code": np.empty(n, np.uint8), "points": np.empty((n, 3)), "depth": np.empty(n),
-           "sigma_mm": np.empty(n), "modulation_dn": np.empty(n)}
-    in_ranges(_decode_and_triangulate, n, pixels, _sensor_rays(tc), sums["black"], sums["white"],
+           "sigma_mm": np.empty(n), "modulation_dn": np.empty(n), "column": np.empty(n)}
+    if calibration is None:
+        rays, coefficients, lut = _sensor_rays(tc), np.empty((0, 3), np.float32), np.empty(0)
+    else:
+        rays, coefficients, lut = (calibration.rays, calibration.depth_coefficients,
+                                   calibration.phase_lut)
+    in_ranges(_decode_and_triangulate, n, pixels, rays, sums["black"], sums["white"],
               sums["level"], sums["sin"], sums["cos"], sums["saturated"],
               np.array(sensor.fringe_counts, float), sensor.phase_steps, shots,
               np.ascontiguousarray(nominal[:3, :3]), nominal[:3, 3].copy(),
               *instrument.projector_planes(nominal, proj), proj.cx, proj.fx, float(proj.width),
               _judgement(sensor), np.array(tc.focus_limits_mm, float),
-              np.array(instrument.camera_noise(sensor)),
-              out["code"], out["points"], out["depth"], out["sigma_mm"], out["modulation_dn"])
+              np.array(instrument.camera_noise(sensor)), coefficients, lut,
+              out["code"], out["points"], out["depth"], out["sigma_mm"], out["modulation_dn"],
+              out["column"])
     return out
 
 
@@ -446,11 +490,13 @@ def _process_images(sums: dict, pixels, nominal, tc: TaskConstraints, sensor: Se
 def _decode_and_triangulate(start, stop, pixels, rays, black, white, level_sum, sin_sums,
                             cos_sums, saturated, counts, steps, shots, rotation, origin, x_axis,
                             z_axis, centre, proj_cx, proj_fx, proj_width, judgement, focus,
-                            noise, code, points, depth, sigma_mm, modulation_dn):
+                            noise, coefficients, lut, code, points, depth, sigma_mm,
+                            modulation_dn, columns):
     """Per hit pixel: wrapped phase per level and its modulation (N-step decoding), the finest
-    phase unwrapped coarse to fine, the cause (:func:`_pixel_cause`), the point where the
-    camera ray meets the decoded projector column's plane (Eqn 2.5) and its σ along the ray
-    from σ_φ = √2·σ_I/(√(M·N)·B) through the change of distance per projector column."""
+    phase unwrapped coarse to fine and corrected by the phase-error ``lut`` (if not empty),
+    the cause (:func:`_pixel_cause`), the point on the camera ray at the decoded projector
+    column (:func:`_ray_distance`, Eqn 2.5) and its σ along the ray from
+    σ_φ = √2·σ_I/(√(M·N)·B) through the change of distance per projector column."""
     levels = len(counts)
     to_column = proj_width / (2 * np.pi * counts[-1])
     for i in range(start, stop):
@@ -462,7 +508,10 @@ def _decode_and_triangulate(start, stop, pixels, rays, black, white, level_sum, 
                 counts[level] / counts[level - 1])
             residual = max(residual, off)
         b = fringe.modulation(sin_sums[-1, i], cos_sums[-1, i], steps, shots)
+        if len(lut) > 0:
+            phase -= fringe.phase_error(lut, phase)
         column = phase * to_column
+        columns[i] = column
         mean_level = level_sum[i] / (levels * steps * shots)
         modulation_dn[i] = b
         code[i] = _pixel_cause(b, residual, (white[i] - black[i]) / shots, mean_level,
@@ -471,8 +520,8 @@ def _decode_and_triangulate(start, stop, pixels, rays, black, white, level_sum, 
         direction = (rotation[0, 0] * ray[0] + rotation[0, 1] * ray[1] + rotation[0, 2] * ray[2],
                      rotation[1, 0] * ray[0] + rotation[1, 1] * ray[1] + rotation[1, 2] * ray[2],
                      rotation[2, 0] * ray[0] + rotation[2, 1] * ray[1] + rotation[2, 2] * ray[2])
-        distance = instrument.ray_plane_distance(origin, direction, column, x_axis, z_axis,
-                                                 centre, proj_cx, proj_fx)
+        distance = _ray_distance(column, pixels[i], ray[2], coefficients, origin, direction,
+                                 x_axis, z_axis, centre, proj_cx, proj_fx)
         for k in range(3):
             points[i, k] = origin[k] + distance * direction[k]
         depth[i] = distance * ray[2]
@@ -484,11 +533,28 @@ def _decode_and_triangulate(start, stop, pixels, rays, black, white, level_sum, 
         sigma_column = instrument.phase_noise(
             b, instrument.noise_sigma_dn(mean_level, noise[0], noise[1], noise[2]), steps,
             shots) * to_column
-        step = abs(instrument.ray_plane_distance(origin, direction, column + 0.5, x_axis,
-                                                 z_axis, centre, proj_cx, proj_fx)
-                   - instrument.ray_plane_distance(origin, direction, column - 0.5, x_axis,
-                                                   z_axis, centre, proj_cx, proj_fx))
+        step = abs(_ray_distance(column + 0.5, pixels[i], ray[2], coefficients, origin,
+                                 direction, x_axis, z_axis, centre, proj_cx, proj_fx)
+                   - _ray_distance(column - 0.5, pixels[i], ray[2], coefficients, origin,
+                                   direction, x_axis, z_axis, centre, proj_cx, proj_fx))
         sigma_mm[i] = step * sigma_column
+
+
+@jit
+def _ray_distance(column, pixel, ray_z, coefficients, origin, direction, x_axis, z_axis, centre,
+                  proj_cx, proj_fx):
+    """Distance (mm) along a camera ray to the point at projector column x_p.
+
+    With per-pixel ``coefficients`` (h * w, 3) (a calibration), the pixel's own fit of depth
+    to column, z = (c0 + c1·x_p)/(1 + c2·x_p) (the reference-plane model of Eqn 2.5, see
+    :mod:`core.calibration`), divided by the ray's z; with none (0, 3), the nominal
+    ray-plane triangulation.
+    """
+    if len(coefficients) == 0:
+        return instrument.ray_plane_distance(origin, direction, column, x_axis, z_axis, centre,
+                                             proj_cx, proj_fx)
+    c = coefficients[pixel]
+    return (c[0] + c[1] * column) / (1.0 + c[2] * column) / ray_z
 
 
 def _judgement(sensor: SensorConfig) -> tuple[float, float, float, float]:
@@ -532,7 +598,7 @@ def _extreme_cosine(phase, steps):
     return np.cos(min(r, spacing - r))
 
 
-def _expose(light: _Light, sensor: SensorConfig, shots, rng) -> dict:
+def _expose(light: _Light, sensor: SensorConfig, shots, rng, gamma: float = 1.0) -> dict:
     """Take M shots of the black, white and N-step fringe images; sum what decoding needs.
 
     A camera frame is the clean level plus read and shot noise, clipped at 0 and full scale and
@@ -553,18 +619,20 @@ def _expose(light: _Light, sensor: SensorConfig, shots, rng) -> dict:
     offset = light.ambient + light.full_white / 2
     n = len(offset)
     peak, near_limit = np.empty(n, np.float32), np.empty(n, np.bool_)
-    in_ranges(_limits, n, offset, light.amplitude, light.phases, sensor.phase_steps,
-              sensor.full_scale_dn, np.array(instrument.camera_noise(sensor)), peak, near_limit)
+    in_ranges(_limits, n, offset, light.full_white, light.amplitude, light.phases,
+              sensor.phase_steps, gamma, sensor.full_scale_dn,
+              np.array(instrument.camera_noise(sensor)), peak, near_limit)
     out = {"peak": peak, "black": np.empty(n, np.float32), "white": np.empty(n, np.float32),
            **_new_sums(n, len(light.amplitude))}
     # each kind of exposure in pieces on the kernel threads, each piece with its own child
     # generator, each writing its own pixels of the sums
     fringes = (offset, light.amplitude, light.phases)
+    response = {"white": light.full_white, "gamma": gamma}
     jobs = []
     for expose, pixels in (
             (functools.partial(_black_and_white, light.ambient, light.full_white), np.arange(n)),
-            (functools.partial(_frames, *fringes), np.flatnonzero(near_limit)),
-            (functools.partial(_sums, *fringes), np.flatnonzero(~near_limit))):
+            (functools.partial(_frames, *fringes, **response), np.flatnonzero(near_limit)),
+            (functools.partial(_sums, *fringes, **response), np.flatnonzero(~near_limit))):
         jobs += [(index, expose) for index in np.array_split(pixels, PIECES // 2)]
     run_all([functools.partial(expose, sensor, shots, child, index, out)
              for (index, expose), child in zip(jobs, rng.spawn(len(jobs)))])
@@ -595,9 +663,11 @@ def _black_and_white_kernel(index, ambient, full_white, shots, rng, full_dn, rea
 
 
 @jit
-def _limits(start, stop, offset, amplitude, phases, steps, full_dn, noise, peak, near_limit):
+def _limits(start, stop, offset, white, amplitude, phases, steps, gamma, full_dn, noise, peak,
+            near_limit):
     """Per pixel: the brightest noiseless fringe frame (DN), and whether some frame comes
-    within 4σ of full scale or 2σ of zero (where a frame can clip)."""
+    within 4σ of full scale or 2σ of zero (where a frame can clip). The projector's response
+    keeps the order of the steps, so the brightest and darkest are those of the cosine."""
     for i in range(start, stop):
         brightest, darkest = -np.inf, np.inf
         for level in range(len(amplitude)):
@@ -605,8 +675,9 @@ def _limits(start, stop, offset, amplitude, phases, steps, full_dn, noise, peak,
             bright = _extreme_cosine(p, steps)
             # with N even, φ + π is φ shifted by N/2 steps: the darkest step mirrors the brightest
             dark = bright if steps % 2 == 0 else _extreme_cosine(p + np.pi, steps)
-            brightest = max(brightest, offset[i] + b * bright)
-            darkest = min(darkest, offset[i] - b * dark)
+            brightest = max(brightest,
+                            instrument.fringe_level(offset[i], white[i], b, bright, gamma))
+            darkest = min(darkest, instrument.fringe_level(offset[i], white[i], b, -dark, gamma))
         peak[i] = brightest
         # saturation must be seen where it can happen (4σ); clipping at 0 from 2σ away biases
         # a frame by under 0.01σ, far below its noise
@@ -643,7 +714,7 @@ def _frame(clean, sensor: SensorConfig, rng) -> np.ndarray:
 
 
 def _frames(offset, amplitude, phases, sensor: SensorConfig, shots, rng, index=None,
-            out=None) -> dict:
+            out=None, *, white=None, gamma: float = 1.0) -> dict:
     """The fringe sums of :func:`_expose`, frame by frame (noise, clipping, quantisation).
 
     Parameters
@@ -654,13 +725,27 @@ def _frames(offset, amplitude, phases, sensor: SensorConfig, shots, rng, index=N
         Fringe amplitude b (DN) and projected phase φ (rad) per level.
     index : (m,) int, optional
         The pixels to expose (default all); ``out`` (from :func:`_new_sums`) receives them.
+    white : (n,) float32, optional
+        The projector's full white W (DN), needed only for a ``gamma`` other than 1.
+    gamma : float
+        The projector's response (:func:`core.sensor.fringe_level`).
     """
     offset, amplitude, phases, index, out = _sums_args(offset, amplitude, phases, index, out)
+    white = _white(white, offset, gamma)
     read_variance, gain, _ = instrument.camera_noise(sensor)
     _frames_kernel(index, offset, amplitude, phases, fringe.shifts(sensor.phase_steps), shots,
-                   rng, sensor.full_scale_dn, read_variance, gain, out["level"],
+                   rng, sensor.full_scale_dn, read_variance, gain, white, gamma, out["level"],
                    out["saturated"], out["sin"], out["cos"])
     return out
+
+
+def _white(white, offset, gamma) -> np.ndarray:
+    """Full white W (n,) float32 for the kernels (unused, and zero, for a linear projector)."""
+    if gamma == 1.0 or white is None:
+        if gamma != 1.0:
+            raise ValueError("a projector gamma other than 1 needs the full white W")
+        return np.zeros(len(offset), np.float32)
+    return np.ascontiguousarray(white, np.float32)
 
 
 def _sums_args(offset, amplitude, phases, index, out):
@@ -673,8 +758,9 @@ def _sums_args(offset, amplitude, phases, index, out):
 
 @jit
 def _frames_kernel(index, offset, amplitude, phases, deltas, shots, rng, full_dn, read_variance,
-                   gain, level_sum, saturated, sin_sums, cos_sums):
-    """For pixels ``index``: I = a + b·cos(φ + δ) per shot, level and step, read by
+                   gain, white, gamma, level_sum, saturated, sin_sums, cos_sums):
+    """For pixels ``index``: I = a + b·cos(φ + δ) per shot, level and step (through the
+    projector's response, :func:`core.sensor.fringe_level`), read by
     :func:`_camera_dn` with noise drawn from ``rng``, summed into ``level_sum``, ``saturated``
     (frames at full scale), ``sin_sums`` and ``cos_sums`` (L, n) (Σ I·sin δ, Σ I·cos δ)."""
     levels, steps = len(amplitude), len(deltas)
@@ -686,7 +772,9 @@ def _frames_kernel(index, offset, amplitude, phases, deltas, shots, rng, full_dn
             sin_sum, cos_sum = 0.0, 0.0
             for _ in range(shots):
                 for k in range(steps):
-                    clean = offset[i] + b * (c * np.cos(deltas[k]) - s * np.sin(deltas[k]))
+                    clean = instrument.fringe_level(
+                        offset[i], white[i], b, c * np.cos(deltas[k]) - s * np.sin(deltas[k]),
+                        gamma)
                     image = _camera_dn(clean, rng.standard_normal(), full_dn, read_variance,
                                        gain)
                     full += image >= full_dn
@@ -698,16 +786,23 @@ def _frames_kernel(index, offset, amplitude, phases, deltas, shots, rng, full_dn
 
 
 def _sums(offset, amplitude, phases, sensor: SensorConfig, shots, rng, index=None,
-          out=None) -> dict:
+          out=None, *, white=None, gamma: float = 1.0) -> dict:
     """The fringe sums of :func:`_expose` drawn as Gaussians, for pixels no frame clips.
 
     Σ_k I_k·sin δ_k over N steps and M shots has mean −(N·M/2)·b·sin φ and variance
     M·Σ_k σ²(I_k)·sin² δ_k; likewise for cos, with covariance M·Σ_k σ²(I_k)·sin δ_k·cos δ_k
     (zero unless N = 3). The level sum's small correlation with them is left out. Arguments
-    as :func:`_frames`.
+    as :func:`_frames`. A projector whose ``gamma`` is not 1 makes frames that are not
+    cosines: their means and variances are then summed frame by frame
+    (:func:`_sums_gamma_kernel`).
     """
     offset, amplitude, phases, index, out = _sums_args(offset, amplitude, phases, index, out)
     deltas = fringe.shifts(sensor.phase_steps)
+    if gamma != 1.0:
+        _sums_gamma_kernel(index, offset, _white(white, offset, gamma), amplitude, phases,
+                           deltas, gamma, shots, rng, np.array(instrument.camera_noise(sensor)),
+                           out["level"], out["sin"], out["cos"])
+        return out
     # σ²(I) is affine in I, so each variance is that at the offset plus g·b times a
     # trigonometric sum over the steps: Σ w(δ)·cos(φ + δ) = cos φ·Σ w cos δ − sin φ·Σ w sin δ
     weights = np.array([np.sin(deltas) ** 2, np.cos(deltas) ** 2, np.sin(deltas) * np.cos(deltas)])
@@ -742,10 +837,51 @@ def _sums_kernel(index, offset, amplitude, phases, trig, steps, shots, rng, nois
                                   + np.sqrt(max(v_cc - v_sc ** 2 / v_ss, 0.0)) * z2)
 
 
-def _display_images(light: _Light, sensor: SensorConfig, rng, shape):
+@jit
+def _sums_gamma_kernel(index, offset, white, amplitude, phases, deltas, gamma, shots, rng, noise,
+                       level_sum, sin_sums, cos_sums):
+    """:func:`_sums_kernel` for frames through a non-linear projector: per pixel and level
+    the means M·Σ I_k·sin δ_k, M·Σ I_k·cos δ_k of the clean frames I_k
+    (:func:`core.sensor.fringe_level`), their variances M·Σ σ²(I_k)·sin² δ_k, ... and
+    covariance, drawn as a correlated Gaussian pair (standard normals in the same order)."""
+    levels, n, m = len(amplitude), len(deltas), shots
+    for j in range(len(index)):
+        i = index[j]
+        total, variance = 0.0, 0.0
+        for level in range(levels):
+            for k in range(n):
+                clean = instrument.fringe_level(offset[i], white[i], amplitude[level, i],
+                                                np.cos(phases[level, i] + deltas[k]), gamma)
+                total += clean
+                variance += instrument.noise_sigma_dn(clean, noise[0], noise[1], noise[2]) ** 2
+        level_sum[i] = m * total + np.sqrt(m * variance) * rng.standard_normal()
+        for level in range(levels):
+            mean_s, mean_c, v_ss, v_cc, v_sc = 0.0, 0.0, 0.0, 0.0, 0.0
+            for k in range(n):
+                clean = instrument.fringe_level(offset[i], white[i], amplitude[level, i],
+                                                np.cos(phases[level, i] + deltas[k]), gamma)
+                var = m * instrument.noise_sigma_dn(clean, noise[0], noise[1], noise[2]) ** 2
+                sd, cd = np.sin(deltas[k]), np.cos(deltas[k])
+                mean_s += m * clean * sd
+                mean_c += m * clean * cd
+                v_ss += var * sd * sd
+                v_cc += var * cd * cd
+                v_sc += var * sd * cd
+            z1, z2 = rng.standard_normal(), rng.standard_normal()
+            a = np.sqrt(v_ss)
+            sin_sums[level, i] = mean_s + a * z1
+            cos_sums[level, i] = (mean_c + v_sc / a * z1
+                                  + np.sqrt(max(v_cc - v_sc ** 2 / v_ss, 0.0)) * z2)
+
+
+_fringe_levels = ufunc(instrument.fringe_level, 5)
+
+
+def _display_images(light: _Light, sensor: SensorConfig, rng, shape, gamma: float = 1.0):
     """One fringe image (finest level, first step) and the white image, as a camera saw them."""
     offset = light.ambient + light.full_white / 2
-    fine = _frame(offset + light.amplitude[-1] * np.cos(light.phases[-1]), sensor, rng)
+    fine = _frame(_fringe_levels(offset, light.full_white, light.amplitude[-1],
+                                 np.cos(light.phases[-1]), gamma), sensor, rng)
     white = _frame(light.ambient + light.full_white, sensor, rng)
     scale = 255.0 / sensor.full_scale_dn  # 8-bit pictures whatever the camera's depth
     return (_to_image(fine * scale, light.pixels, shape),
@@ -781,7 +917,7 @@ def _one_sided(behind, here, ahead, step):
 
 
 def _grazing(depth, pixels, shape, cam, proj, tc: TaskConstraints, rotation,
-             stride: int = 4):
+             stride: int = 4, rays=None):
     """Normals from the sensor's own depth map, and whether they exceed θ1 or θ2.
 
     The depth image (distance along the optical axis) is smoothed over 5 x 5 measured pixels
@@ -796,6 +932,8 @@ def _grazing(depth, pixels, shape, cam, proj, tc: TaskConstraints, rotation,
         Measured depth z (mm, sensor frame) at row-major ``pixels`` (m,) of an image ``shape``.
     rotation : (3, 3) float
         Base-from-sensor rotation the sensor believes (nominal).
+    rays : (h * w, 3) float32, optional
+        The camera's pixel rays the sensor believes (default: the nominal pinhole's).
 
     Returns
     -------
@@ -813,7 +951,8 @@ def _grazing(depth, pixels, shape, cam, proj, tc: TaskConstraints, rotation,
     smooth = np.full((h, w), np.nan, np.float32)
     np.divide(cv2.blur(z, (5, 5)), cv2.blur(mask, (5, 5)), out=smooth, where=mask > 0)
     normals, grazing = np.empty((len(pixels), 3)), np.empty(len(pixels), np.bool_)
-    in_ranges(_depth_normals, len(pixels), pixels, smooth, stride, _sensor_rays(tc),
+    in_ranges(_depth_normals, len(pixels), pixels, smooth, stride,
+              _sensor_rays(tc) if rays is None else rays,
               float(cam.fx), float(cam.fy), proj.centre.astype(float),
               np.cos(np.radians([tc.theta2_deg, tc.theta1_deg])), np.ascontiguousarray(rotation),
               normals, grazing)

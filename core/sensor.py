@@ -13,6 +13,7 @@ from __future__ import annotations
 import dataclasses
 import math
 
+import cv2
 import llvmlite.binding
 import numba
 import numpy as np
@@ -143,6 +144,39 @@ def pixel_rays(cam: Pinhole) -> np.ndarray:
     return rays / np.linalg.norm(rays, axis=1, keepdims=True)
 
 
+def opencv_matrix(cam: Pinhole) -> np.ndarray:
+    """(3, 3) float: the camera matrix K in OpenCV's convention (pixel centres at whole
+    numbers, so the principal point is half a pixel less than ours)."""
+    return np.array([[cam.fx, 0.0, cam.cx - 0.5], [0.0, cam.fy, cam.cy - 0.5], [0.0, 0.0, 1.0]])
+
+
+def lens_rays(cam: Pinhole, distortion, camera_matrix=None) -> np.ndarray:
+    """(height * width, 3) float: unit pixel rays of a camera whose lens distorts.
+
+    The ray of a pixel is the one the lens maps onto the pixel's centre: its undistorted
+    normalised coordinates (OpenCV's radial k1, k2, k3 and tangential p1, p2 model), found by
+    iterating OpenCV's undistortion to convergence. With no distortion these are
+    :func:`pixel_rays`.
+
+    Parameters
+    ----------
+    cam : Pinhole
+        Resolution (and intrinsics, unless ``camera_matrix`` is given).
+    distortion : (5,) float
+        k1, k2, p1, p2, k3.
+    camera_matrix : (3, 3) float, optional
+        K in OpenCV's convention (default: :func:`opencv_matrix` of ``cam``).
+    """
+    matrix = opencv_matrix(cam) if camera_matrix is None else np.asarray(camera_matrix, float)
+    u, v = np.meshgrid(np.arange(cam.width, dtype=float), np.arange(cam.height, dtype=float))
+    centres = np.stack([u.ravel(), v.ravel()], axis=-1)[:, None, :]
+    criteria = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 50, 1e-12)
+    xy = cv2.undistortPointsIter(centres, matrix, np.asarray(distortion, float), None, None,
+                                 criteria).reshape(-1, 2)
+    rays = np.column_stack([xy, np.ones(len(xy))])
+    return rays / np.linalg.norm(rays, axis=1, keepdims=True)
+
+
 def project(points, pose: np.ndarray, device: Pinhole):
     """Pixel coordinates of base-frame ``points`` (n, 3) in a device of the sensor at ``pose``.
 
@@ -240,6 +274,22 @@ def _triangulate_rays(origin, directions, column, x_axis, z_axis, centre, cx, fx
     for i in range(len(directions)):
         out[i] = ray_plane_distance(origin, directions[i], column[i], x_axis, z_axis, centre,
                                     cx, fx)
+
+
+@jit
+def fringe_level(offset, white, amplitude, cosine, gamma):
+    """Clean camera level (DN) of one fringe frame: I = a + b·cos(φ + δ), ``cosine`` the
+    cos(φ + δ), a linear projector (``gamma`` 1).
+
+    A projector with a non-linear response emits its sent level (½ + ½·cos) raised to γ;
+    with W = 2·(a − ambient) its full white and b/W the share the camera resolves,
+    I = a − W/2 + W·(½ + (b/W)·cos)^γ (the blur taken before the response: exact where the
+    fringe is sharp). Its harmonics put a ripple of N times the fringe frequency on an N-step
+    phase.
+    """
+    if gamma == 1.0 or white <= 0.0:
+        return offset + amplitude * cosine
+    return offset + white * (max(0.5 + amplitude / white * cosine, 0.0) ** gamma - 0.5)
 
 
 def defocus_blur_px(depth_mm, tc: TaskConstraints) -> np.ndarray:

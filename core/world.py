@@ -36,13 +36,38 @@ class WorldSettings:
         0.003, "deg", "robot pose error: standard deviation of the sensor's rotation")
     crease_deg: float = setting(
         30.0, "deg", "shading: edges sharper than this are not smoothed across")
+    # the instrument's systematic errors: truth the reconstruction does not know (ideal here;
+    # ``core.calibration.TYPICAL_ERRORS`` holds a real sensor's, the calibration removes them)
+    k1: float = setting(0.0, "", "camera lens: radial distortion k1 (normalised coordinates)")
+    k2: float = setting(0.0, "", "camera lens: radial distortion k2 (normalised coordinates)")
+    p1: float = setting(0.0, "", "camera lens: tangential distortion p1")
+    p2: float = setting(0.0, "", "camera lens: tangential distortion p2")
+    projector_gamma: float = setting(
+        1.0, "", "projector intensity response: emitted = sent^gamma (1 linear, ~2.2 typical)")
+    baseline_error_mm: float = setting(
+        0.0, "mm", "projector's true position along the baseline minus the nominal one")
+    mount_error_deg: float = setting(
+        0.0, "deg", "projector's mounting angle error, about the sensor's y axis")
+
+    SIGNED = ("k1", "k2", "p1", "p2", "baseline_error_mm", "mount_error_deg")
 
     def __post_init__(self):
         for f in dataclasses.fields(self):
             value = getattr(self, f.name)
-            if not (isinstance(value, (int, float)) and np.isfinite(value) and value >= 0):
-                raise InputError(f"world.{f.name} must be zero or a positive number "
-                                 f"(got {value!r})")
+            signed = f.name in self.SIGNED
+            if not (isinstance(value, (int, float)) and np.isfinite(value)
+                    and (signed or value >= 0)):
+                raise InputError(f"world.{f.name} must be "
+                                 f"{'a finite number' if signed else 'zero or a positive number'}"
+                                 f" (got {value!r})")
+        if self.projector_gamma <= 0:
+            raise InputError(f"world.projector_gamma must be positive (got "
+                             f"{self.projector_gamma!r}); 1 is a linear projector")
+
+    @property
+    def distortion(self) -> tuple[float, float, float, float, float]:
+        """The camera's true distortion (k1, k2, p1, p2, k3) in OpenCV's order (k3 = 0)."""
+        return (self.k1, self.k2, self.p1, self.p2, 0.0)
 
 
 def _vector(spec: dict, key: str, label: str) -> np.ndarray:
@@ -68,7 +93,8 @@ def _number(spec: dict, key: str, label: str, positive: bool = False) -> float:
 @dataclasses.dataclass(frozen=True)
 class Region:
     """A part-frame region of space: ``all``, ``box`` (min/max corners), ``halfspace`` (points
-    on the side a normal points to) or ``sphere``. Parameters in mm."""
+    on the side a normal points to), ``sphere``, or ``checker`` (the odd squares, of side
+    ``square_mm``, of a checkerboard in x and y inside a box). Parameters in mm."""
 
     kind: str
     params: dict
@@ -78,7 +104,8 @@ class Region:
         kind = spec.get("type", "all")
         checks = {"all": {}, "box": {"min_mm": "v", "max_mm": "v"},
                   "halfspace": {"point_mm": "v", "normal": "v"},
-                  "sphere": {"center_mm": "v", "radius_mm": "+"}}
+                  "sphere": {"center_mm": "v", "radius_mm": "+"},
+                  "checker": {"min_mm": "v", "max_mm": "v", "square_mm": "+"}}
         if kind not in checks:
             raise InputError(f"{label}: unknown region type {kind!r}; use {', '.join(checks)}")
         params = {k: _vector(spec, k, label) if t == "v" else _number(spec, k, label, True)
@@ -94,6 +121,9 @@ class Region:
             return (p - q["point_mm"]) @ q["normal"] > 0
         if self.kind == "sphere":
             return np.linalg.norm(p - q["center_mm"], axis=1) <= q["radius_mm"]
+        if self.kind == "checker":  # the odd squares of a checkerboard in x and y, in a box
+            square = np.floor((p[:, :2] - q["min_mm"][:2]) / q["square_mm"]).sum(axis=1)
+            return np.all((p >= q["min_mm"]) & (p <= q["max_mm"]), axis=1) & (square % 2 == 1)
         return np.ones(len(p), bool)
 
 
