@@ -263,6 +263,29 @@ def measure(ws: WorldScene, viewpoint: Viewpoint, tc: TaskConstraints,
                 *images, time.perf_counter() - start, seen["column"].take(valid))
 
 
+def white_frame(ws: WorldScene, viewpoint: Viewpoint, tc: TaskConstraints,
+                sensor: SensorConfig | None = None, *,
+                rng: np.random.Generator | int | None = None) -> np.ndarray:
+    """The camera's full-white frame at one viewpoint, 8-bit (h, w) uint8: the instrument's
+    picture of a calibration target (the same casts, shading and camera noise as Γ's).
+
+    Raises
+    ------
+    InputError
+        A view that sees nothing of the part.
+    """
+    sensor = sensor or SensorConfig()
+    rng = np.random.default_rng(rng)
+    cam, proj = instrument.camera(tc), instrument.projector(tc, sensor)
+    pose = sensor_frame(viewpoint) @ _pose_error(ws.settings, rng)
+    light = _illuminate(ws, tc, sensor, cam, _mounted(proj, ws.settings), pose)
+    if light is None:
+        raise InputError("the view sees nothing of the part; point it at the part")
+    white = _frame(light.ambient + light.full_white, sensor, rng)
+    return _to_image(white * (255.0 / sensor.full_scale_dn), light.pixels,
+                     (cam.height, cam.width))
+
+
 @dataclasses.dataclass(frozen=True)
 class _Light:
     """What the world sends to each camera pixel that sees the part (arrays (n,), float32).
@@ -845,25 +868,26 @@ def _sums_gamma_kernel(index, offset, white, amplitude, phases, deltas, gamma, s
     (:func:`core.sensor.fringe_level`), their variances M·Σ σ²(I_k)·sin² δ_k, ... and
     covariance, drawn as a correlated Gaussian pair (standard normals in the same order)."""
     levels, n, m = len(amplitude), len(deltas), shots
+    clean = np.empty((levels, n))  # one pixel's clean frames
     for j in range(len(index)):
         i = index[j]
         total, variance = 0.0, 0.0
         for level in range(levels):
             for k in range(n):
-                clean = instrument.fringe_level(offset[i], white[i], amplitude[level, i],
-                                                np.cos(phases[level, i] + deltas[k]), gamma)
-                total += clean
-                variance += instrument.noise_sigma_dn(clean, noise[0], noise[1], noise[2]) ** 2
+                level_k = instrument.fringe_level(offset[i], white[i], amplitude[level, i],
+                                                  np.cos(phases[level, i] + deltas[k]), gamma)
+                clean[level, k] = level_k
+                total += level_k
+                variance += instrument.noise_sigma_dn(level_k, noise[0], noise[1], noise[2]) ** 2
         level_sum[i] = m * total + np.sqrt(m * variance) * rng.standard_normal()
         for level in range(levels):
             mean_s, mean_c, v_ss, v_cc, v_sc = 0.0, 0.0, 0.0, 0.0, 0.0
             for k in range(n):
-                clean = instrument.fringe_level(offset[i], white[i], amplitude[level, i],
-                                                np.cos(phases[level, i] + deltas[k]), gamma)
-                var = m * instrument.noise_sigma_dn(clean, noise[0], noise[1], noise[2]) ** 2
+                var = m * instrument.noise_sigma_dn(clean[level, k], noise[0], noise[1],
+                                                    noise[2]) ** 2
                 sd, cd = np.sin(deltas[k]), np.cos(deltas[k])
-                mean_s += m * clean * sd
-                mean_c += m * clean * cd
+                mean_s += m * clean[level, k] * sd
+                mean_c += m * clean[level, k] * cd
                 v_ss += var * sd * sd
                 v_cc += var * cd * cd
                 v_sc += var * sd * cd

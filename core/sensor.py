@@ -171,8 +171,8 @@ def lens_rays(cam: Pinhole, distortion, camera_matrix=None) -> np.ndarray:
     u, v = np.meshgrid(np.arange(cam.width, dtype=float), np.arange(cam.height, dtype=float))
     centres = np.stack([u.ravel(), v.ravel()], axis=-1)[:, None, :]
     criteria = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 50, 1e-12)
-    xy = cv2.undistortPointsIter(centres, matrix, np.asarray(distortion, float), None, None,
-                                 criteria).reshape(-1, 2)
+    xy = cv2.undistortPoints(centres, matrix, np.asarray(distortion, float),
+                             criteria=criteria).reshape(-1, 2)
     rays = np.column_stack([xy, np.ones(len(xy))])
     return rays / np.linalg.norm(rays, axis=1, keepdims=True)
 
