@@ -1,4 +1,5 @@
-"""Command line: ``python -m core parts | config | part | views | scan | plan | sweep``.
+"""Command line: ``python -m core parts | config | part | views | scan | plan | sweep |
+calibrate``.
 
 Exit 0 on success; exit 2 on bad input with one line on stderr starting ``error:``.
 """
@@ -13,7 +14,7 @@ from pathlib import Path
 import numpy as np
 
 from core.errors import InputError
-from core.report import part_summary
+from core.report import calibration_block, part_summary
 
 
 class _Parser(argparse.ArgumentParser):
@@ -39,6 +40,7 @@ def _parser() -> argparse.ArgumentParser:
                       help="camera position (mm, base frame) and viewing direction; default: "
                            "above the part's bounding-box centre at the standoff, looking down")
     scan.add_argument("--shots", type=int, default=1, help="measurements averaged (M)")
+    _calibration_option(scan)
     _common_options(scan)
 
     views = commands.add_parser("views", help="plan the initial viewpoints V0 with f0")
@@ -51,6 +53,7 @@ def _parser() -> argparse.ArgumentParser:
     plan.add_argument("part", help="a sample part's name or a mesh file path")
     plan.add_argument("--max-iter", type=int, metavar="K", help="feedback iterations at most "
                       "(loop.max_iter)")
+    _calibration_option(plan)
     _common_options(plan)
 
     sweep = commands.add_parser("sweep", help="plan every point of settings grids over parts, "
@@ -66,7 +69,37 @@ def _parser() -> argparse.ArgumentParser:
     sweep.add_argument("--workers", type=int, metavar="N",
                        help="the LocalCluster's worker processes (default: one per core)")
     _common_options(sweep, out_default="out/sweep")
+
+    calibrate = commands.add_parser(
+        "calibrate", help="calibrate the sensor: checkerboard camera calibration and the "
+        "pixel-to-pixel reference-plane model; writes DIR/calib.json")
+    calibrate.add_argument("--resolution", metavar="WxH",
+                           help="camera resolution (tc.resolution_px)")
+    calibrate.add_argument("--set", action="append", default=[], metavar="key=value",
+                           help="any setting; world.k1 ... world.mount_error_deg are the "
+                                "instrument's errors (default: a typical sensor's)")
+    calibrate.add_argument("--config", metavar="FILE", help="a TOML file of settings")
+    calibrate.add_argument("--seed", type=int, default=0, help="seed of poses and noise")
+    calibrate.add_argument("--out", metavar="DIR", help="output folder (default out/calibration)")
+    calibrate.add_argument("--quiet", action="store_true", help="no progress lines")
     return parser
+
+
+def _calibration_option(parser) -> None:
+    parser.add_argument("--calibration", metavar="FILE",
+                        help="a calib.json from `calibrate`: Γ's sensor is the instrument it "
+                             "was made on, reconstructing with it (default: the ideal "
+                             "instrument and the nominal model)")
+
+
+def _calibrated(args, values: dict):
+    """The calibration of ``--calibration`` (or None) and the settings with its instrument's
+    ``world.*`` errors under the user's own."""
+    if not getattr(args, "calibration", None):
+        return None, values
+    from core.calibration import load_calibration
+    calibration = load_calibration(args.calibration)
+    return calibration, {**calibration.instrument, **values}
 
 
 def _common_options(parser, out_default: str = "out/<part>") -> None:
@@ -110,10 +143,11 @@ def _plan(args) -> None:
         values.update(settings.parse_assignments([f"loop.max_iter={args.max_iter}"]))
     for section in settings.SECTIONS:  # every bad setting is reported before any work
         settings.build(section, values)
+    calibration, values = _calibrated(args, values)
     part, world = resolve_part(args.part, args.units)
     out = Path(args.out or Path("out") / part.name)
     plan_report(part, world, values, seed=args.seed, out=out,
-                progress=None if args.quiet else _say)
+                progress=None if args.quiet else _say, calibration=calibration)
 
 
 def _say(text: str) -> None:
@@ -160,6 +194,22 @@ def _sweep(args) -> None:
         "sweep.json, sweep.html")
 
 
+def _calibrate(args) -> None:
+    from core import settings
+    from core.calibration import TYPICAL_ERRORS, calibrate
+
+    values = {**TYPICAL_ERRORS, **_settings(args)}  # a typical sensor's errors unless set
+    tc, sensor = settings.build("tc", values), settings.build("sensor", values)
+    world = settings.build("world", values)
+    for section in settings.SECTIONS:
+        settings.build(section, values)
+    calibration = calibrate(tc, sensor, world, seed=args.seed,
+                            progress=None if args.quiet else _say)
+    path = calibration.save(Path(args.out or Path("out") / "calibration"))
+    if not args.quiet:
+        _say(f"  -> {path}")
+
+
 def _views(args) -> None:
     import time
 
@@ -200,7 +250,7 @@ def _scan(args) -> None:
     from core.scanner import build_world_scene, measure
     from core.viewpoint import Viewpoint, looking_at
 
-    values = _settings(args)
+    calibration, values = _calibrated(args, _settings(args))
     tc, sensor = settings.build("tc", values), settings.build("sensor", values)
     world_settings = settings.build("world", values)
     part, world = resolve_part(args.part, args.units)
@@ -218,10 +268,12 @@ def _scan(args) -> None:
         print(f"scan {part.name}: {w}x{h} px, {args.shots} shot(s), "
               f"view from {np.round(view.position, 1).tolist()} mm ...", file=sys.stderr)
     ws = build_world_scene(part, world, world_settings, settings.build("material", values))
-    scan = measure(ws, view, tc, sensor, rng=args.seed, keep_images=True)
+    scan = measure(ws, view, tc, sensor, rng=args.seed, keep_images=True,
+                   calibration=calibration)
     summary = write_scan(out, scan, {"part": part_summary(part), "seed": args.seed,
                                      "settings": {k: settings.format_value(v) for k, v in
-                                                  values.items()}})
+                                                  values.items()},
+                                     "calibration": calibration_block(calibration)})
     if not args.quiet:
         print(f"  {summary['points']:,} points, median σ {summary['sigma_mm']} mm, "
               f"{scan.time_s:.2f} s -> {out}", file=sys.stderr)
@@ -242,6 +294,8 @@ def _run(args) -> None:
         _plan(args)
     elif args.command == "sweep":
         _sweep(args)
+    elif args.command == "calibrate":
+        _calibrate(args)
     elif args.command == "part":
         from core.samples import resolve_part
         part, _ = resolve_part(args.part, args.units)

@@ -96,10 +96,14 @@ class FeedbackLoop:
         Settings by dotted name (defaults for the rest).
     seed : int
         Seed of the world's noise and pose error: the same seed gives the same run.
+    calibration : core.calibration.Calibration, optional
+        The sensor's calibration Γ reconstructs with (None: the nominal pinhole pair).
     """
 
-    def __init__(self, part, world=None, values: dict | None = None, seed: int = 0):
+    def __init__(self, part, world=None, values: dict | None = None, seed: int = 0,
+                 calibration=None):
         values = values or {}
+        self.calibration = calibration
         self.values = dict(values)  # the settings this plan was made with
         self.seed = seed
         self.tc = registry.build("tc", values)
@@ -177,7 +181,8 @@ class FeedbackLoop:
         t0 = time.perf_counter()
         new = self._pending
         for view, rng in zip(new, self._rng.spawn(len(new))):  # one Γ per viewpoint
-            self.scans.append(measure(self._world, view, self.tc, self.sensor, rng=rng))
+            self.scans.append(measure(self._world, view, self.tc, self.sensor, rng=rng,
+                                      calibration=self.calibration))
         t1 = time.perf_counter()
         loop = self.settings
         self.evaluation = evaluate(self.surf, self.measurable, self.scans, self.tc, self.sensor,

@@ -15,7 +15,7 @@ from core import settings
 
 
 def plan_report(part, world, values: dict | None = None, seed: int = 0, out=None,
-                progress=None) -> dict:
+                progress=None, calibration=None) -> dict:
     """Plan ``part``: f0, then Γ, Λ and g_k until K closes, then Δ and the PUMA 560's reach.
 
     Parameters
@@ -33,6 +33,8 @@ def plan_report(part, world, values: dict | None = None, seed: int = 0, out=None
         writes nothing (a sweep's point).
     progress : callable, optional
         ``progress(line)`` with one line of text per stage and per iteration.
+    calibration : core.calibration.Calibration, optional
+        The sensor's calibration (None: the default, the nominal pinhole pair).
 
     Returns
     -------
@@ -45,7 +47,7 @@ def plan_report(part, world, values: dict | None = None, seed: int = 0, out=None
     values = dict(values or {})
     say = progress or (lambda text: None)
     say(f"plan {part.name}: f0 and the measurable surface ...")
-    loop = FeedbackLoop(part, world, values, seed=seed)
+    loop = FeedbackLoop(part, world, values, seed=seed, calibration=calibration)
     say(f"  V0: {len(loop.viewpoints)} viewpoints; measurable {loop.measurable_coverage:.3f}")
     loop.run(lambda r: say(
         f"  k={r.k}: {r.new_viewpoints} new, {r.viewpoints} in V, {r.points:,} points, "
@@ -87,6 +89,7 @@ def loop_report(loop, world, out=None, progress=None, map_settings=None) -> dict
         "error_map": error_block,
         "seed": loop.seed,
         "settings": {k: settings.format_value(v) for k, v in values.items()},
+        "calibration": calibration_block(getattr(loop, "calibration", None)),
     }
     if out is not None:
         write_json(out / "report.json", report)
@@ -137,6 +140,14 @@ def tour_block(viewpoints, reaches) -> dict:
     reachable = [(v, r) for v, r in zip(viewpoints, reaches) if r.reachable]
     order, travel = tour([r.joints_deg for _, r in reachable])
     return {"tour": [reachable[i][0].id for i in order], "joint_travel_deg": round(travel, 3)}
+
+
+def calibration_block(calibration) -> dict:
+    """The ``calibration`` block of a report: the file's source and figures, or the default
+    (the nominal pinhole pair, exact for the ideal instrument of the default ``world.*``)."""
+    if calibration is None:
+        return {"source": "default", "model": "nominal pinhole pair"}
+    return calibration.block()
 
 
 def part_summary(part) -> dict:

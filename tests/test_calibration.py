@@ -1,6 +1,7 @@
 """Calibration: the instrument's systematic errors and the pixel-to-pixel model that removes them."""
 
 import dataclasses
+import json
 
 import cv2
 import numpy as np
@@ -118,3 +119,39 @@ def test_bad_calibration_files_are_input_errors(tmp_path):
     (tmp_path / "bad.json").write_text("{not json")
     with pytest.raises(InputError, match="not a calibration file"):
         calib.load_calibration(tmp_path / "bad.json")
+
+
+def test_cli_calibrates_and_plans_with_the_file(tmp_path):
+    from tests.test_cli import run
+
+    result = run("calibrate", "--resolution", "320x256", "--out", str(tmp_path / "cal"),
+                 "--quiet")
+    assert result.returncode == 0, result.stderr
+    doc = json.loads((tmp_path / "cal" / "calib.json").read_text())
+    for key in ("reprojection_px", "flatness_before_mm", "flatness_after_mm", "camera",
+                "phase_lut_rad", "made_for", "instrument"):
+        assert key in doc
+    assert doc["flatness_after_mm"] * 5 <= doc["flatness_before_mm"]
+    calib_file = str(tmp_path / "cal" / "calib.json")
+    result = run("plan", "two_tone_plate", "--resolution", "320x256", "--max-iter", "0",
+                 "--quiet", "--out", str(tmp_path / "plan"), "--calibration", calib_file)
+    assert result.returncode == 0, result.stderr
+    report = json.loads((tmp_path / "plan" / "report.json").read_text())
+    assert report["calibration"]["source"] == calib_file
+    assert report["settings"]["world.projector_gamma"] == "2.2"  # the instrument it was made on
+    result = run("plan", "two_tone_plate", "--resolution", "320x256", "--max-iter", "0",
+                 "--quiet", "--out", str(tmp_path / "default"))
+    assert json.loads((tmp_path / "default" / "report.json").read_text())["calibration"][
+        "source"] == "default"
+
+
+@pytest.mark.parametrize("command", ["scan", "plan"])
+def test_cli_bad_calibration_file_exits_2_with_one_error_line(command, tmp_path):
+    from tests.test_cli import run
+
+    (tmp_path / "calib.json").write_text('{"camera": 1}')
+    result = run(command, "two_tone_plate", "--quiet", "--calibration",
+                 str(tmp_path / "calib.json"))
+    assert result.returncode == 2
+    lines = result.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("error: ") and "calibration" in lines[0]
