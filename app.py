@@ -7,5 +7,6 @@ st.navigation([st.Page("pages/part.py", title="Part", default=True),
                st.Page("pages/sensor.py", title="Sensor and TC", url_path="sensor"),
                st.Page("pages/plan.py", title="Feedback planning", url_path="plan"),
                st.Page("pages/error_map.py", title="Error map", url_path="error-map"),
+               st.Page("pages/calibration.py", title="Calibration", url_path="calibration"),
                st.Page("pages/theory.py", title="How it works", url_path="how-it-works"),
                st.Page("pages/sweep.py", title="Sweep", url_path="sweep")]).run()

@@ -534,6 +534,7 @@ def calibrate(tc: TaskConstraints | None = None, sensor: SensorConfig | None = N
     flat_after, map_after = flatness(after, tc)
     times["judge_s"] = time.perf_counter() - mark
     times["total_s"] = time.perf_counter() - start
+    ripples = [ripple(scan, tc, sensor) for scan in (before, after)]
     true_matrix = instrument.opencv_matrix(instrument.camera(tc))
     summary = {
         "reprojection_px": round(float(camera["reprojection_px"]), 5),
@@ -542,8 +543,11 @@ def calibrate(tc: TaskConstraints | None = None, sensor: SensorConfig | None = N
         "flatness_block_px": BLOCK_PX,
         "plate_sigma_mm": round(float(np.median(after.sigma_mm)), 5),
         "fit_residual_rms_mm": round(float(np.sqrt(np.nanmean(residual ** 2))), 5),
-        "ripple_before_rad": round(ripple(before, tc, sensor)["peak_rad"], 6),
-        "ripple_after_rad": round(ripple(after, tc, sensor)["peak_rad"], 6),
+        "ripple_before_rad": round(ripples[0]["peak_rad"], 6),
+        "ripple_after_rad": round(ripples[1]["peak_rad"], 6),
+        "ripple_spectrum_rad": {"harmonic": ripples[0]["harmonic"].tolist(),
+                                "before": np.round(ripples[0]["amplitude_rad"], 6).tolist(),
+                                "after": np.round(ripples[1]["amplitude_rad"], 6).tolist()},
         "camera_views": camera["views"], "per_view_px": np.round(camera["per_view_px"],
                                                                   4).tolist(),
         "heights_mm": np.round(depths, 4).tolist(), "seed": seed,

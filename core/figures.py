@@ -336,3 +336,27 @@ def sweep_figure(rows, colour_by: str | None = None) -> go.Figure:
                       title={"text": "Sweep: viewpoints against coverage", "font": {"size": 14}},
                       legend={"itemsizing": "constant", "orientation": "h", "y": -0.18})
     return fig
+
+
+def residual_map_figure(values, title: str, limit_mm: float | None = None,
+                        height: int = 360) -> go.Figure:
+    """A map over the camera image (rows down) of residuals (mm), diverging about zero."""
+    values = np.asarray(values, float)
+    limit = limit_mm or float(np.nanmax(np.abs(values))) or 1.0
+    fig = go.Figure(go.Heatmap(z=values, colorscale="RdBu_r", zmin=-limit, zmax=limit,
+                               colorbar={"title": "mm"},
+                               hovertemplate="%{z:.4f} mm<extra></extra>"))
+    fig.update_yaxes(autorange="reversed", scaleanchor="x", showticklabels=False)
+    fig.update_xaxes(showticklabels=False)
+    fig.update_layout(title=title, height=height, margin={"l": 10, "r": 10, "t": 40, "b": 10})
+    return fig
+
+
+def ripple_figure(spectrum: dict) -> go.Figure:
+    """The phase ripple's amplitude per harmonic of the fringe, before and after correction."""
+    fig = go.Figure([go.Bar(x=spectrum["harmonic"], y=spectrum[key], name=name)
+                     for key, name in (("before", "uncorrected"), ("after", "LUT-corrected"))])
+    fig.update_layout(barmode="group", height=320, xaxis_title="harmonic of the fringe k",
+                      yaxis_title="amplitude (rad)", yaxis_type="log",
+                      margin={"l": 10, "r": 10, "t": 30, "b": 10})
+    return fig

@@ -162,3 +162,15 @@ def memo(owner, key, compute):
     if key not in table:
         table[key] = compute()
     return table[key]
+
+
+@st.cache_resource(show_spinner=False, max_entries=3)
+def calibration_for(resolution: str, seed: int):
+    """(Calibration, TaskConstraints): the typical instrument calibrated at ``resolution``
+    (WxH) with ``seed``, computed once per server."""
+    from core.calibration import TYPICAL_ERRORS, calibrate
+
+    values = {**TYPICAL_ERRORS, **settings.parse_assignments([f"tc.resolution_px={resolution}"])}
+    tc = settings.build("tc", values)
+    return calibrate(tc, settings.build("sensor", values), settings.build("world", values),
+                     seed=seed), tc

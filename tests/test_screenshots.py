@@ -11,6 +11,7 @@ PAGES = {  # url path -> a text the page must show
     "sensor": "One measurement Γ",
     "plan": "Feedback planning",
     "error-map": "Error map E",
+    "calibration": "Sensor calibration",
     "how-it-works": "How it works",
     "sweep": "Parameter sweep",
 }
