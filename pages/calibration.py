@@ -12,8 +12,8 @@ from pages.common import calibration_for
 st.title("Sensor calibration: the reference plane, pixel to pixel")
 st.caption("A real sensor is not the ideal pinhole pair its software assumes. This one has a "
            "typical lens distortion, an uncompensated projector gamma and a baseline and "
-           "mounting a little off (the world.* settings below). The calibration, from the "
-           "instrument's own images: a checkerboard at several poses gives the camera's "
+           "mounting a little off (world.k1 ... world.mount_error_deg, the table below). The "
+           "calibration, from the instrument's own images: a checkerboard at several poses gives the camera's "
            "intrinsics and distortion (OpenCV); a reference plane at seven known depths gives "
            "the phase-error look-up table and, per camera pixel, the projective fit of depth "
            "to projector column (the form of the paper's Eqn 2.5). Headless: "
@@ -73,8 +73,15 @@ rows = {"fx (px)": (true_k[0, 0], k[0, 0]), "fy (px)": (true_k[1, 1], k[1, 1]),
         "cx (px)": (true_k[0, 2], k[0, 2]), "cy (px)": (true_k[1, 2], k[1, 2])}
 rows.update({name: (TYPICAL_ERRORS[f"world.{name}"], value)
              for name, value in zip(("k1", "k2", "p1", "p2"), calibration.distortion)})
-st.table({"parameter": list(rows), "world (true)": [f"{t:.5g}" for t, _ in rows.values()],
-          "calibrated": [f"{c:.5g}" for _, c in rows.values()]})
+table = {"parameter": list(rows), "world (true)": [f"{t:.5g}" for t, _ in rows.values()],
+         "calibrated": [f"{c:.5g}" for _, c in rows.values()]}
+for name, where in (("projector_gamma", "in the phase LUT"),
+                    ("baseline_error_mm", "in the pixel fit"),
+                    ("mount_error_deg", "in the pixel fit")):
+    table["parameter"].append(name)
+    table["world (true)"].append(f"{TYPICAL_ERRORS[f'world.{name}']:g}")
+    table["calibrated"].append(where)
+st.table(table)
 st.caption(f"{summary['camera_views']} checkerboard views; per-view reprojection "
            f"{np.min(summary['per_view_px']):.3f}-{np.max(summary['per_view_px']):.3f} px. "
            f"Calibration took {summary['time_s']['total_s']:.1f} s.")
