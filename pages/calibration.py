@@ -13,10 +13,10 @@ st.title("Sensor calibration: the reference plane, pixel to pixel")
 st.caption("A real sensor is not the ideal pinhole pair its software assumes. This one has a "
            "typical lens distortion, an uncompensated projector gamma and a baseline and "
            "mounting a little off (world.k1 ... world.mount_error_deg, the table below). The "
-           "calibration, from the instrument's own images: a checkerboard at several poses gives the camera's "
-           "intrinsics and distortion (OpenCV); a reference plane at seven known depths gives "
-           "the phase-error look-up table and, per camera pixel, the projective fit of depth "
-           "to projector column (the form of the paper's Eqn 2.5). Headless: "
+           "calibration, from the instrument's own images: a checkerboard at several poses "
+           "gives the camera's intrinsics and distortion (OpenCV); a reference plane at seven "
+           "known depths gives the phase-error look-up table and, per camera pixel, the "
+           "projective fit of depth to projector column (the form of the paper's Eqn 2.5). Headless: "
            "`python -m core calibrate --out DIR`, then `scan`/`plan --calibration "
            "DIR/calib.json`.")
 

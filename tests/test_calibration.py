@@ -1,9 +1,9 @@
-"""Calibration: the instrument's systematic errors and the pixel-to-pixel model that removes them."""
+"""Calibration: the instrument's systematic errors, and the pixel-to-pixel model that
+removes them."""
 
 import dataclasses
 import json
 
-import cv2
 import numpy as np
 import pytest
 
