@@ -39,9 +39,13 @@ columns = st.columns(4)
 columns[0].metric("Reprojection error", f"{summary['reprojection_px']:.3f} px")
 columns[1].metric("Flatness before", f"{summary['flatness_before_mm']:.2f} mm")
 columns[2].metric("Flatness after", f"{summary['flatness_after_mm']:.3f} mm",
-                  f"{ratio:.0f}x flatter", delta_color="off")
+                  f"{summary['flatness_after_mm'] - summary['flatness_before_mm']:.2f} mm, "
+                  f"{ratio:.0f}x flatter", delta_color="inverse")
 columns[3].metric("Gamma ripple (k = 4)", f"{summary['ripple_after_rad'] * 1e3:.2f} mrad",
-                  f"from {summary['ripple_before_rad'] * 1e3:.1f} mrad", delta_color="off")
+                  f"{(summary['ripple_after_rad'] - summary['ripple_before_rad']) * 1e3:.1f} "
+                  "mrad", delta_color="inverse",
+                  help=f"before the phase correction: {summary['ripple_before_rad'] * 1e3:.1f} "
+                       "mrad")
 
 st.subheader("A flat plate, tilted 10°: its residual to the fitted plane")
 st.caption(f"Averaged over {summary['flatness_block_px']} x {summary['flatness_block_px']} "
