@@ -127,6 +127,14 @@ class ErrorMap:
         return out
 
 
+def rms_vs_truth(emap: ErrorMap, world, placement) -> float:
+    """RMS (mm) of the map's deviations against the simulated ``world``'s own deviation at the
+    points' CAD feet: how right E is. Reads the world's truth, so only reports and tests call
+    it, never the planner. ``placement`` is M's base-from-part transform (4, 4)."""
+    local = trimesh.transform_points(emap.foot, np.linalg.inv(placement))
+    return float(np.sqrt(np.mean((emap.distance_mm - world.deviation_at(local)) ** 2)))
+
+
 def scene_of(mesh: trimesh.Trimesh) -> o3d.t.geometry.RaycastingScene:
     scene = o3d.t.geometry.RaycastingScene()
     scene.add_triangles(o3d.core.Tensor(mesh.vertices.astype(np.float32)),

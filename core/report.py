@@ -104,9 +104,7 @@ def loop_report(loop, world, out=None, progress=None, map_settings=None) -> dict
 def error_map_block(loop, world, map_settings, out=None) -> dict:
     """Δ of the loop's Pc and the report block (with the truth where known); the error map's
     files go to ``out`` unless it is None."""
-    import trimesh
-
-    from core.error_map import inspect
+    from core.error_map import inspect, rms_vs_truth
     from core.export import write_error_map
     from core.planning.patches import segment
 
@@ -121,9 +119,7 @@ def error_map_block(loop, world, map_settings, out=None) -> dict:
         labels[faces] = r
     truth = None
     if world is not None:  # the simulated truth, to say how right the map is
-        local = trimesh.transform_points(emap.foot, np.linalg.inv(loop.part.placement))
-        truth = round(float(np.sqrt(np.mean((emap.distance_mm
-                                             - world.deviation_at(local)) ** 2))), 5)
+        truth = round(rms_vs_truth(emap, world, loop.part.placement), 5)
     return {**emap.summary(), "rms_vs_truth_mm": truth, "outliers": outliers,
             "histogram": emap.histogram(), "worst": worst,
             "regions": emap.regions(labels),

@@ -8,10 +8,9 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 import streamlit as st
-import trimesh
 
 from core import settings
-from core.error_map import MapSettings, inspect
+from core.error_map import MapSettings, inspect, rms_vs_truth
 from core.errors import InputError
 from core.report import loop_report
 from core.figures import error_map_figure, histogram_figure
@@ -90,8 +89,7 @@ stats[2].metric("Std (mm)", f"{summary['std_mm']:.4f}")
 stats[3].metric("RMS (mm)", f"{summary['rms_mm']:.4f}")
 stats[4].metric(f"Within ±{tolerance:g} mm", f"{summary['within_tolerance']:.1%}")
 if world is not None and loop.part.name == part.name:
-    local = trimesh.transform_points(emap.foot, np.linalg.inv(loop.part.placement))
-    truth = float(np.sqrt(np.mean((emap.distance_mm - world.deviation_at(local)) ** 2)))
+    truth = rms_vs_truth(emap, world, loop.part.placement)
     stats[5].metric("RMS vs truth (mm)", f"{truth:.4f}",
                     help="against the simulated world's own deviation, which the planner and Δ "
                          "never see: how right the map is")
