@@ -8,8 +8,10 @@ it (IK, collision checks, the program's move checks), the program's moves.
 
     .venv/bin/python benchmarks/bench_cell.py [--arms puma560,ur5] [--resolution 320x256]
                                               [--max-iter 3] [--parts NAME,...]
+                                              [--out FILE | --out -]
 
-Writes benchmarks/cell_results.json and prints the Markdown table kept in RESULTS.md.
+Writes benchmarks/cell_results.json (or ``--out FILE``; ``--out -`` writes no file, for a run
+over a few parts) and prints the Markdown table kept in RESULTS.md.
 """
 
 from __future__ import annotations
@@ -80,6 +82,8 @@ def main(argv=None):
     parser.add_argument("--resolution", default="320x256")
     parser.add_argument("--max-iter", type=int, default=3)
     parser.add_argument("--parts", help="comma-separated names (default: all)")
+    parser.add_argument("--out", default=str(HERE / "cell_results.json"),
+                        help="the results' JSON file; - for none (a partial run)")
     args = parser.parse_args(argv)
     values = settings.parse_assignments([f"tc.resolution_px={args.resolution}",
                                          f"loop.max_iter={args.max_iter}"])
@@ -93,9 +97,10 @@ def main(argv=None):
             row["kind"] = kind
             rows.append(row)
             print(json.dumps(row), file=sys.stderr, flush=True)
-    (HERE / "cell_results.json").write_text(json.dumps(rows, indent=1))
+    if args.out != "-":
+        Path(args.out).write_text(json.dumps(rows, indent=1))
     print("| part | kind | arm | placement (pose, turn, offset mm) | views | reached | coverage "
-          "| unreachable | Q, stop | plan s | robot share | moves free/via/colliding |")
+          "| unreachable | Q, stop | plan s | robot share | moves free/via (planned)/colliding |")
     print("|---|---|---|---|---|---|---|---|---|---|---|---|")
     for r in rows:
         if "error" in r:
@@ -106,8 +111,8 @@ def main(argv=None):
               f"{p['offset_mm'][0]:.0f},{p['offset_mm'][1]:.0f} | {r['viewpoints']} | "
               f"{r['reachable_fraction']:.0%} | {r['coverage']:.3f} | "
               f"{r['unreachable_share']:.3f} | {r['Q']:.4f}, {r['stop']} at k={r['k']} | "
-              f"{r['plan_s']:.1f} | {r['robot_share']:.1%} | {m['moves_free']}/{m['moves_via']}/"
-              f"{m['moves_colliding']} |")
+              f"{r['plan_s']:.1f} | {r['robot_share']:.1%} | {m['moves_free']}/{m['moves_via']} "
+              f"({m.get('moves_planned', 0)})/{m['moves_colliding']} |")
 
 
 if __name__ == "__main__":

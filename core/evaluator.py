@@ -19,7 +19,7 @@ import scipy.spatial
 
 from core import sensor as instrument
 from core.constraints import TaskConstraints
-from core.planning.coverage import Surface, unoccluded
+from core.planning.coverage import Surface, sample_graph, unoccluded
 from core.scanner import (BACKGROUND, GLARE, GRAZING, LOW_CONTRAST, OUT_OF_FOCUS, SHADOW,
                           VALID, Scan)
 from core.sensor import SensorConfig
@@ -116,19 +116,6 @@ class Evaluation:
             counts[hole.cause] += 1
         counts["inaccuracy"] += int(self.inaccurate.any())
         return counts
-
-
-def sample_graph(surf: Surface, radius_mm: float) -> scipy.sparse.csr_matrix:
-    """Adjacency of surface samples closer than ``radius_mm`` with normals on the same side.
-
-    Finer than face adjacency where CAD triangles are large, and the normal test keeps the
-    two sides of a thin wall apart.
-    """
-    pairs = scipy.spatial.cKDTree(surf.points).query_pairs(radius_mm, output_type="ndarray")
-    pairs = pairs[np.einsum("ij,ij->i", surf.normals[pairs[:, 0]], surf.normals[pairs[:, 1]]) > 0.5]
-    n = len(surf.points)
-    graph = scipy.sparse.coo_matrix((np.ones(len(pairs)), pairs.T), shape=(n, n))
-    return (graph + graph.T).tocsr()
 
 
 def contribution(surf: Surface, scan: Scan, radius_mm: float, tree=None) -> np.ndarray:

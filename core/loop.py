@@ -15,15 +15,21 @@ import numpy as np
 
 from core import settings as registry
 from core.errors import InputError
-from core.evaluator import evaluate, sample_graph
-from core.planning.coverage import measurable, surface
+from core.evaluator import evaluate
+from core.planning.cone import ROLLS_DEG, cone_measurable, cone_views
+from core.planning.coverage import (measurable, measurable_many, measured_by_any, sample_graph,
+                                    surface)
 from core.planning.feedback import feedback_viewpoints
 from core.planning.initial import initial_viewpoints
-from core.planning.setcover import candidates
+from core.planning.setcover import farthest_points
 from core.planning.reachable import ReachTest
 from core.robot import Reach
 from core.scanner import build_world_scene, measure
 from core.settings import setting
+
+ANCHORS = 120  # cones of candidate views the measurable surface is predicted from
+REACH_TRIES = 12  # directions of each cone tried on the arm, best first
+TRIES_PER_SAMPLE = 3  # cones aimed near a sample, none held, before it is unreachable
 
 
 @dataclasses.dataclass(frozen=True)
@@ -151,8 +157,7 @@ class FeedbackLoop:
         self._pending = list(self.viewpoints)
         self._rng = np.random.default_rng(seed)
         self._elapsed = self._setup_s
-        spacing = float(np.sqrt(self.surf.mesh.area / len(self.surf.points)))
-        self._graph = sample_graph(self.surf, 2.0 * spacing)
+        self._graph = sample_graph(self.surf, 2.0 * self.surf.spacing_mm)
         self._fused: dict = {}  # each scan's share of the fused surface, computed once
 
     def reach(self, viewpoint) -> Reach:
@@ -170,29 +175,65 @@ class FeedbackLoop:
         return np.concatenate([s.points for s in scans]) if scans else np.zeros((0, 3))
 
     def _measurable(self) -> tuple[np.ndarray, np.ndarray]:
-        """(n,) bool twice: samples some admissible viewpoint could measure (V0's and the
-        set-cover candidates' predicted coverage together), and those some view the arm
-        holds could (with ``loop.require_reach``; else the same)."""
-        def seen_by(view):
-            return measurable(self.surf, view, self.tc, self.sensor, self.material)
+        """(n,) bool twice: samples some admissible viewpoint could measure, and those some
+        view the arm holds could (with ``loop.require_reach``; else the same).
 
-        sensor_seen = np.zeros(len(self.surf.points), bool)
-        reach_seen = np.zeros(len(self.surf.points), bool)
+        "Admissible" is g_k's own candidate space (:mod:`core.planning.cone`): a sample is
+        measurable when V0 or a view of the cone aimed at it is predicted to measure it
+        (:func:`~core.planning.cone.cone_measurable`, every sample at once). For the arm, up
+        to ANCHORS samples spread over what is measurable but not yet by a held view get
+        their cone judged on the samples within half a field of them (one ray batch each);
+        its directions that add most are tried on the arm, REACH_TRIES at most, until one is
+        held: what it measures is reachable, and it is a witness g_k may use. Only the views
+        that see the anchor itself are judged on the rest. A sample
+        that TRIES_PER_SAMPLE cones aimed near it gave no held view for is unreachable.
+        """
+        surf, tc = self.surf, self.tc
+        reach_seen = measured_by_any(surf, self.viewpoints, tc, self.sensor, self.material)
+        sensor_seen = reach_seen.copy()
+        open_ = np.flatnonzero(surf.expected & ~reach_seen)
+        sensor_seen[open_] = cone_measurable(surf, open_, tc, self.sensor, self.material)
         self.witnesses = []  # views (held by the arm) that first made samples measurable
-        for view in self.viewpoints:  # V0: held by the arm when reach is required
-            reach_seen |= seen_by(view)
-        sensor_seen |= reach_seen
-        for view in candidates(self.surf, self.tc, count=150):  # a few hundred predictions
-            seen = seen_by(view)
-            if (seen & ~reach_seen).any():
-                held = self.reach_test(view) if self.require_reach else view
+        if not self.require_reach:
+            return sensor_seen, sensor_seen
+        open_ = np.flatnonzero(sensor_seen & ~reach_seen)
+        anchors = open_[farthest_points(surf.points[open_], ANCHORS)] if len(open_) else []
+        aimed = max(2 * self.surf.spacing_mm,
+                    math.sqrt(surf.weight[open_].sum() / max(len(anchors), 1)))
+        tries = np.zeros(len(surf.points), int)  # cones aimed near a sample, none held
+        for a in anchors:  # one cone of candidates per anchor, a batch of ray tests each
+            undecided = sensor_seen & ~reach_seen & (tries < TRIES_PER_SAMPLE)
+            distance = np.linalg.norm(surf.points - surf.points[a], axis=1)
+            region = np.flatnonzero(undecided & (distance < 0.5 * min(tc.fov_mm)))
+            if not undecided[a]:
+                continue
+            views = cone_views(surf.points[a], surf.normals[a], tc, fixture_z=surf.fixture_z,
+                               cause="uncovered")
+            sees_anchor = measurable_many(surf, views, tc, self.sensor, self.material, [a])[:, 0]
+            seen = np.zeros((len(views), len(region)), bool)  # judged for those that see it
+            seen[sees_anchor] = measurable_many(surf, [v for v, s in zip(views, sees_anchor)
+                                                       if s], tc, self.sensor, self.material,
+                                                region)
+            gains = seen @ surf.weight[region]
+            # the best roll of each direction (the arm tries the other rolls itself), the
+            # best few directions in turn until one is held
+            per_direction = gains.reshape(len(ROLLS_DEG), -1)
+            best_roll = per_direction.argmax(axis=0)
+            order = np.argsort(-per_direction.max(axis=0))[:REACH_TRIES]
+            held = None
+            for i in best_roll[order] * per_direction.shape[1] + order:
+                if gains[i] <= 0:
+                    break
+                held = self.reach_test(views[i])
                 if held is not None:
-                    seen_held = seen if held is view else seen_by(held)
-                    if (seen_held & ~reach_seen).any():
-                        self.witnesses.append(dataclasses.replace(held, cause="uncovered"))
-                    reach_seen |= seen_held
-            sensor_seen |= seen
-        return sensor_seen, (reach_seen if self.require_reach else sensor_seen)
+                    seen_held = seen[i] if held is views[i] else measurable(
+                        surf, held, tc, self.sensor, self.material, region)
+                    reach_seen[region] |= seen_held
+                    self.witnesses.append(held)
+                    break
+            if held is None:
+                tries[region[distance[region] < aimed]] += 1
+        return sensor_seen, reach_seen
 
     def _share(self, mask) -> float:
         expected = self.surf.expected
@@ -207,8 +248,12 @@ class FeedbackLoop:
     @property
     def unreachable(self) -> np.ndarray:
         """(n,) bool: samples the sensor could measure from some admissible view but from no
-        view the arm reaches (none without ``loop.require_reach``); out of u_k."""
-        return self.sensor_measurable & ~self.measurable & self.surf.expected
+        view the arm is predicted to reach, and that no scan has measured (none without
+        ``loop.require_reach``); out of u_k."""
+        out = self.sensor_measurable & ~self.measurable & self.surf.expected
+        if self.evaluation is not None:  # what a held view did measure was within reach
+            out &= ~self.evaluation.covered
+        return out
 
     @property
     def unreachable_block(self) -> dict:
@@ -251,7 +296,8 @@ class FeedbackLoop:
                 self.surf, ev, self.viewpoints, k + 1, self.tc, self.sensor, self.material,
                 sigma_target_mm=loop.sigma_target_mm, max_shots=loop.max_shots,
                 max_new=loop.max_new, reach_test=self.reach_test,
-                require_reach=self.require_reach, witnesses=self.witnesses)
+                require_reach=self.require_reach, witnesses=self.witnesses,
+                measurable_mask=self.measurable)
             self.viewpoints = self.viewpoints + self._pending
             if not self._pending:
                 self.stop = {"reason": "no_new_viewpoints", "k": k}

@@ -22,7 +22,7 @@ import numpy as np
 from core import settings as registry
 from core.cell import place, stable_poses
 from core.errors import InputError
-from core.planning.coverage import measurable, surface
+from core.planning.coverage import measurable_many, surface
 from core.planning.reachable import ReachTest
 from core.planning.setcover import candidates
 from core.viewpoint import Viewpoint
@@ -160,7 +160,7 @@ def auto_place(part, values: dict | None = None, progress=None) -> list[Placemen
         views = candidates(surf, tc, count=CANDIDATES, rotations_deg=(0.0,))
         if not views:  # nothing of it faces up off the table
             continue
-        matrix = np.array([measurable(surf, v, tc, sensor, material) for v in views])
+        matrix = measurable_many(surf, views, tc, sensor, material)
         prepared[pose] = (reference, views, matrix, np.where(surf.expected, surf.weight, 0.0))
         for turn in TURNS_DEG:
             score(pose, turn, (0.0, 0.0))

@@ -2,9 +2,17 @@
 between them checked for collision along its joint-space path.
 
 The program is what the cell runs: for each target the joints (degrees), the sensor pose in
-the base frame (mm) and the shots to take; for each move its joint travel and whether the
-straight joint-space path is clear of the part and the table, or needs via points (the sensor
-backed off along its axis at both ends), or collides all the same (reported, never hidden).
+the base frame (mm) and the shots to take; for each move its joint travel and how it goes:
+
+- ``free``: the straight joint-space path is clear of the part, the table and the pedestal,
+  checked every ``STEP_DEG`` of the largest joint change (:func:`path_collision`);
+- ``via``: it is not, but a chain of via points is, every leg checked the same way. The
+  move's ``via_from`` says how they were found: ``"retract"``, the sensor backed off along
+  its axis at both ends (``retract_mm``), by way of the cell's home pose if need be; or
+  ``"planner"``, where the retracts do not clear it, a joint-space path planned by OMPL's
+  RRTConnect (:func:`planned_path`) and simplified, its corners the via points. The program's
+  ``moves_via`` counts both, ``moves_planned`` the planner's among them;
+- ``collides``: neither clears it in the planner's bound: reported, never hidden.
 """
 
 from __future__ import annotations
@@ -13,16 +21,22 @@ import csv
 import dataclasses
 import io
 import json
+import time
 from pathlib import Path
 
 import numpy as np
 
-from core.robot import (RobotSettings, arm, arm_collision, configurations, flange_pose, reach,
-                        robot_block, sensor_collides, tool_transform, tour)
+from core.errors import InputError
+from core.robot import (RobotSettings, arm, collisions, configurations, flange_pose, reach,
+                        robot_block, tool_transform, tour)
 from core.viewpoint import Viewpoint
 
 STEP_DEG = 2.0  # the largest joint change between two checked configurations of a move
 RETRACTS_MM = (150.0, 300.0)  # how far via points back the sensor off along its axis
+# the planner of moves the retracts do not clear: stops at leg_checks legs checked (or, as a
+# safety, time_s seconds); RRTConnect extends range_deg at most, within box_deg of the ends
+PLANNER = {"name": "RRTConnect (OMPL)", "time_s": 2.0, "leg_checks": 500, "seed": 1,
+           "range_deg": 60.0, "box_deg": 90.0}
 
 
 def sensor_at(joints_deg, settings: RobotSettings) -> Viewpoint:
@@ -36,28 +50,48 @@ def sensor_at(joints_deg, settings: RobotSettings) -> Viewpoint:
 
 def configuration_collision(joints_deg, settings: RobotSettings, mesh=None,
                             table_z: float | None = None) -> str | None:
-    """What the arm or its sensor hits at ``joints_deg``: None, or a short description."""
-    hit = arm_collision(joints_deg, settings, mesh, table_z)
-    if hit is not None:
-        return hit
-    view = sensor_at(joints_deg, settings)
-    if sensor_collides(view, mesh, settings, table_z):
-        return "the sensor and the part or table"
-    return None
+    """What the arm or its sensor hits at ``joints_deg`` (nq,) deg: None, or a short
+    description (:func:`core.robot.collisions` of the links, then the sensor body)."""
+    hit = collisions(np.asarray(joints_deg, float)[None], settings, mesh, table_z)
+    return None if hit is None else hit[1]
+
+
+def _coarse_to_fine(n: int) -> np.ndarray:
+    """(n,) int: the indices 0..n-1 of a move's checked steps, the middle first, then the
+    quarters, the eighths, ...: a collision shows early, and a free move is checked whole."""
+    j = np.arange(1, n + 1)
+    return np.lexsort((j, -(j & -j)))
 
 
 def path_collision(start_deg, end_deg, settings: RobotSettings, mesh=None,
-                   table_z: float | None = None, step_deg: float = STEP_DEG):
+                   table_z: float | None = None, step_deg: float = STEP_DEG, first: bool = True):
     """The first collision on the straight joint-space move from ``start_deg`` to ``end_deg``
-    (nq,), checked every ``step_deg`` of the largest joint change: None, or (fraction of the
-    move, what collides)."""
+    (nq,) deg, checked every ``step_deg`` of the largest joint change (the ends are the
+    checked targets): None, or (fraction of the move, what collides).
+
+    The steps are checked in one batch (:func:`core.robot.collisions`), coarse to fine; where
+    one collides, the steps before it are checked in order for the first (unless ``first`` is
+    False: then any collision found)."""
     start, end = np.asarray(start_deg, float), np.asarray(end_deg, float)
     steps = max(1, int(np.ceil(np.abs(end - start).max() / step_deg)))
-    for t in np.linspace(0.0, 1.0, steps + 1)[1:-1]:  # the ends are the checked targets
-        hit = configuration_collision(start + t * (end - start), settings, mesh, table_z)
-        if hit is not None:
-            return float(t), hit
-    return None
+    t = np.linspace(0.0, 1.0, steps + 1)[1:-1]
+    configs = start + t[:, None] * (end - start)
+    hit = collisions(configs, settings, mesh, table_z, order=_coarse_to_fine(len(t)))
+    if hit is None:
+        return None
+    earlier = collisions(configs[:hit[0]], settings, mesh, table_z) if first else None
+    k, what = earlier or hit
+    return float(t[k]), what
+
+
+def chain_clear(chain, settings: RobotSettings, mesh=None, table_z: float | None = None) -> bool:
+    """Whether every leg of ``chain`` (configurations (nq,) deg, the move's ends first and
+    last) is clear by :func:`path_collision`, and every via point between them too."""
+    vias = np.asarray(chain[1:-1], float).reshape(-1, len(chain[0]))
+    if len(vias) and collisions(vias, settings, mesh, table_z) is not None:
+        return False
+    return all(path_collision(p, q, settings, mesh, table_z, first=False) is None
+               for p, q in zip(chain, chain[1:]))
 
 
 def _retracted(joints_deg, settings, mesh, table_z, distance_mm):
@@ -70,16 +104,15 @@ def _retracted(joints_deg, settings, mesh, table_z, distance_mm):
     return result.joints_deg if result.reachable else None
 
 
-def plan_move(start_deg, end_deg, settings: RobotSettings, mesh=None,
-              table_z: float | None = None, home=None) -> dict:
-    """One move of the program: the straight joint path if it is clear, else via points that
-    back the sensor off at both ends (RETRACTS_MM), by way of ``home`` (joints, deg) too if
-    given, else the collision, reported."""
-    start, end = list(map(float, start_deg)), list(map(float, end_deg))
-    hit = path_collision(start, end, settings, mesh, table_z)
-    travel = float(np.abs(np.subtract(end, start)).max())
-    if hit is None:
-        return {"status": "free", "via_deg": [], "travel_deg": round(travel, 4)}
+def _legs_deg(chain) -> float:
+    """The joint travel of a chain of configurations (deg): the largest joint change, summed
+    over its legs."""
+    return float(np.abs(np.diff(np.asarray(chain, float), axis=0)).max(axis=1).sum())
+
+
+def _retract_chain(start, end, settings, mesh, table_z, home):
+    """Via points backing the sensor off at both ends (RETRACTS_MM), by way of ``home``
+    (joints, deg) if need be: (chain, retract mm) of the first clear one, or None."""
     for distance in RETRACTS_MM:  # back off a little, then further
         a = _retracted(start, settings, mesh, table_z, distance)
         b = _retracted(end, settings, mesh, table_z, distance)
@@ -88,16 +121,170 @@ def plan_move(start_deg, end_deg, settings: RobotSettings, mesh=None,
         chains = [[start, a, b, end]]
         if home is not None:  # and, failing that, by way of the cell's home pose
             chains.append([start, a, list(home), b, end])
-        chain = next((c for c in chains if all(path_collision(p, q, settings, mesh, table_z)
-                                                is None for p, q in zip(c, c[1:]))), None)
-        if chain is None:
-            continue
-        legs = sum(float(np.abs(np.subtract(q, p)).max()) for p, q in zip(chain, chain[1:]))
-        return {"status": "via", "via_deg": chain[1:-1], "travel_deg": round(legs, 4),
-                "retract_mm": distance,
-                "direct_collision": {"at": round(hit[0], 4), "with": hit[1]}}
+        chain = next((c for c in chains if chain_clear(c, settings, mesh, table_z)), None)
+        if chain is not None:
+            return chain, distance
+    return None
+
+
+def plan_move(start_deg, end_deg, settings: RobotSettings, mesh=None,
+              table_z: float | None = None, home=None) -> dict:
+    """One move of the program: the straight joint path if it is clear, else via points that
+    back the sensor off at both ends (RETRACTS_MM), by way of ``home`` (joints, deg) too if
+    given, else a path planned around the obstacle (:func:`planned_path`), else the
+    collision, reported. Every chain is accepted only when :func:`chain_clear`."""
+    start, end = list(map(float, start_deg)), list(map(float, end_deg))
+    hit = path_collision(start, end, settings, mesh, table_z)
+    travel = float(np.abs(np.subtract(end, start)).max())
+    if hit is None:
+        return {"status": "free", "via_deg": [], "travel_deg": round(travel, 4)}
+    direct = {"at": round(hit[0], 4), "with": hit[1]}
+    found = _retract_chain(start, end, settings, mesh, table_z, home)
+    if found is not None:
+        chain, distance = found
+        return {"status": "via", "via_from": "retract", "via_deg": chain[1:-1],
+                "travel_deg": round(_legs_deg(chain), 4), "retract_mm": distance,
+                "direct_collision": direct}
+    path, searched = planned_path(start, end, settings, mesh, table_z)
+    if path is not None:
+        return {"status": "via", "via_from": "planner", "via_deg": path[1:-1],
+                "travel_deg": round(_legs_deg(path), 4), "planner": searched,
+                "direct_collision": direct}
     return {"status": "collides", "via_deg": [], "travel_deg": round(travel, 4),
-            "collision": {"at": round(hit[0], 4), "with": hit[1]}}
+            "collision": direct, "planner": searched}
+
+
+def _joints(state, dof: int) -> np.ndarray:
+    """(dof,) float: an OMPL state's coordinates (joints, deg)."""
+    return np.array([state[j] for j in range(dof)])
+
+
+def _omplified(start, end, settings, mesh, table_z, bound):
+    """OMPL's search for the move: the space (the joint limits' box, deg), the state check
+    (:func:`configuration_collision`), the leg check (:func:`path_collision`, counted), the
+    seeded planner and the problem. Returns (SimpleSetup, SpaceInformation, leg counter)."""
+    ob, og, ou = _ompl()
+    robot = arm(settings)
+    dof = robot.dof
+    ou.RNG.setSeed(bound["seed"])  # every move's search from the same seed: reproducible
+    space = ob.RealVectorStateSpace(dof)
+    limits = ob.RealVectorBounds(dof)
+    ends = np.array([start, end], float)
+    low = np.maximum(np.degrees(robot.model.lowerPositionLimit), ends.min(0) - bound["box_deg"])
+    high = np.minimum(np.degrees(robot.model.upperPositionLimit), ends.max(0) + bound["box_deg"])
+    for j in range(dof):
+        limits.setLow(j, float(low[j]))
+        limits.setHigh(j, float(high[j]))
+    space.setBounds(limits)
+    info = ob.SpaceInformation(space)
+    info.setStateValidityChecker(lambda state: configuration_collision(
+        _joints(state, dof), settings, mesh, table_z) is None)
+
+    class Legs(ob.MotionValidator):
+        """A leg is valid where :func:`path_collision` finds it clear (every STEP_DEG)."""
+
+        def checkMotion(self, a, b):
+            self.count += 1
+            return path_collision(_joints(a, dof), _joints(b, dof), settings, mesh, table_z,
+                                  first=False) is None
+
+    legs = Legs(info)
+    legs.count = 0
+    info.setMotionValidator(legs)
+    info.setup()
+    setup = og.SimpleSetup(info)
+    planner = og.RRTConnect(info)
+    planner.setRange(bound["range_deg"])
+    setup.setPlanner(planner)
+    ends = [space.allocState(), space.allocState()]
+    for state, joints in zip(ends, (start, end)):
+        for j in range(dof):
+            state[j] = float(joints[j])
+    setup.setStartAndGoalStates(*ends)
+    return setup, info, legs
+
+
+def _ompl():
+    """OMPL's Python modules (base, geometric, util), or what to install."""
+    try:
+        import ompl.base as ob
+        import ompl.geometric as og
+        import ompl.util as ou
+    except ImportError:
+        raise InputError("planning a move around the part needs OMPL's Python bindings; run "
+                         "`make run` (or pip install -r requirements.txt)") from None
+    return ob, og, ou
+
+
+def _simplified(path, info, clear) -> list:
+    """The planned path's corners (deg): OMPL's vertex reduction and partial shortcuts, then
+    from each kept corner the farthest one a clear leg reaches (``clear(p, q)``)."""
+    simplifier = _ompl()[1].PathSimplifier(info)
+    for _ in range(3):  # a few rounds; each stops where it finds nothing to cut
+        simplifier.reduceVertices(path)
+        simplifier.partialShortcutPath(path)
+    simplifier.reduceVertices(path)
+    dof = info.getStateDimension()
+    corners = [_joints(path.getState(i), dof) for i in range(path.getStateCount())]
+    kept, i = [corners[0]], 0
+    while i < len(corners) - 1:  # a handful of corners
+        i = next(k for k in range(len(corners) - 1, i, -1)
+                 if k == i + 1 or clear(corners[i], corners[k]))
+        kept.append(corners[i])
+    return kept
+
+
+def planned_path(start_deg, end_deg, settings: RobotSettings, mesh=None,
+                 table_z: float | None = None, bound: dict = PLANNER):
+    """A joint-space path around what the straight move from ``start_deg`` to ``end_deg``
+    (nq,) deg hits, planned with OMPL.
+
+    RRTConnect searches the box of the joint limits (deg) for configurations where
+    :func:`configuration_collision` finds nothing, joined by legs :func:`path_collision` finds
+    clear (every STEP_DEG of the largest joint change), from the seed ``bound["seed"]``,
+    extending at most ``bound["range_deg"]`` at a time, for ``bound["time_s"]`` or
+    ``bound["leg_checks"]`` legs checked, what comes first. The path found is simplified
+    (:func:`_simplified`), rounded to 1e-4 deg within the limits and checked again leg by leg
+    (:func:`chain_clear`).
+
+    Returns
+    -------
+    path : list of list of float or None
+        The configurations (deg) from start to end, the via points between them; None if the
+        search found none in its bound (or the check again refused it).
+    searched : dict
+        The planner, its status, the legs it checked and the seconds it took.
+    """
+    ob, _, ou = _ompl()
+    began = time.perf_counter()
+    level = ou.getLogLevel()
+    ou.setLogLevel(ou.LOG_NONE)  # OMPL's own messages (the re-seeding note among them)
+    try:
+        setup, info, legs = _omplified(start_deg, end_deg, settings, mesh, table_z, bound)
+        stop = ob.plannerOrTerminationCondition(
+            ob.timedPlannerTerminationCondition(bound["time_s"]),
+            ob.PlannerTerminationCondition(lambda: legs.count >= bound["leg_checks"]))
+        status = setup.solve(stop).asString()
+        path = None
+        if setup.haveExactSolutionPath():
+            path = _rounded(_simplified(setup.getSolutionPath(), info, lambda p, q: path_collision(
+                p, q, settings, mesh, table_z, first=False) is None), settings)
+    finally:
+        ou.setLogLevel(level)
+    if path is not None and not chain_clear(path, settings, mesh, table_z):
+        status, path = "refused by the check again", None
+    return path, {"name": bound["name"], "status": status, "legs_checked": legs.count,
+                  "time_s": round(time.perf_counter() - began, 3)}
+
+
+def _rounded(corners, settings) -> list:
+    """The corners (deg) rounded to 1e-4 deg within the joint limits, the ends as given."""
+    robot = arm(settings)
+    low, high = np.degrees(robot.model.lowerPositionLimit), np.degrees(
+        robot.model.upperPositionLimit)
+    vias = np.clip(np.round(np.asarray(corners[1:-1], float).reshape(-1, robot.dof), 4), low,
+                   high)
+    return [list(map(float, corners[0])), *vias.tolist(), list(map(float, corners[-1]))]
 
 
 def home_pose(settings: RobotSettings, mesh, table_z: float | None):
@@ -109,6 +296,42 @@ def home_pose(settings: RobotSettings, mesh, table_z: float | None):
     above = [(low[0] + high[0]) / 2, (low[1] + high[1]) / 2, high[2] + 2 * RETRACTS_MM[-1]]
     result = reach(Viewpoint(above, [0, 0, -1], [1, 0, 0]), settings, mesh, table_z)
     return result.joints_deg if result.reachable else None
+
+
+TURNS_DEG = np.array([[a, b, c] for a in (-360.0, 0.0, 360.0) for b in (-360.0, 0.0, 360.0)
+                      for c in (-360.0, 0.0, 360.0)])  # the arm joints' whole turns tried
+
+
+def _turned(options, settings) -> np.ndarray:
+    """(m, nq) float: the configurations ``options`` (c, nq) deg with their first three
+    joints (those that place the wrist) at every whole turn within the joint limits, the
+    wrist's as given; the same pose, another way for the shoulder and elbow to get there."""
+    robot = arm(settings)
+    low, high = np.degrees(robot.model.lowerPositionLimit), np.degrees(
+        robot.model.upperPositionLimit)
+    turned = np.repeat(options, len(TURNS_DEG), axis=0)
+    turned[:, :3] += np.tile(TURNS_DEG, (len(options), 1))
+    return turned[((turned >= low - 1e-9) & (turned <= high + 1e-9)).all(axis=1)]
+
+
+def _target_joints(options, previous, fallback, settings, mesh, table_z) -> list:
+    """Of the configurations ``options`` (c, nq) deg that hold a view, and their shoulder and
+    elbow turned by whole turns (:func:`_turned`), the nearest the last target's ``previous``
+    (the largest joint change) whose straight move from it is clear, else the nearest;
+    ``fallback`` (nq,) deg where there is no last target (nor home pose) or no option.
+
+    The nearest alone may lie across the shoulder's far side (the arm straight down, into
+    the table and the pedestal), where a slightly longer move to another configuration of
+    the same view, or the same one a whole turn round, is clear."""
+    if previous is None or not len(options):
+        return list(fallback)
+    options = np.round(options, 4)
+    candidates = np.vstack([options, _turned(options, settings)])
+    nearest = np.argsort(np.abs(candidates - previous).max(axis=1), kind="stable")
+    clear = next((k for k in nearest if path_collision(previous, candidates[k], settings, mesh,
+                                                       table_z, first=False) is None),
+                 nearest[0])
+    return candidates[clear].tolist()
 
 
 def robot_program(viewpoints, reaches, settings: RobotSettings, mesh=None,
@@ -132,9 +355,13 @@ def robot_program(viewpoints, reaches, settings: RobotSettings, mesh=None,
     Returns
     -------
     dict
-        ``targets`` in order (joints_deg (nq,), sensor pose, shots, travel from the previous
-        target), ``moves`` between consecutive targets (free / via / collides), the total
-        joint travel (deg, the largest joint change summed over moves) and the robot block.
+        ``targets`` in order (joints_deg (nq,): of the configurations holding the view, the
+        nearest the previous target's (the first's: the home pose's) with a clear straight
+        move, else the nearest; sensor pose, shots, travel from the previous target),
+        ``moves`` between consecutive targets (free / via / collides, a via move's
+        ``via_from`` retract or planner), their counts (``moves_planned`` among
+        ``moves_via``), the total joint travel (deg, the largest joint change summed over
+        moves), how the moves were checked (``collision_check``) and the robot block.
     """
     held = [(v, r) for v, r in zip(viewpoints, reaches) if r.reachable]
     order, _ = tour([r.joints_deg for _, r in held])
@@ -143,11 +370,10 @@ def robot_program(viewpoints, reaches, settings: RobotSettings, mesh=None,
     home = home_pose(settings, mesh, table_z) if held else None
     for n, i in enumerate(order):  # one target per reachable viewpoint
         view, result = held[i]
-        # of the configurations that hold this view, the one nearest the last target's
         options = configurations(view, settings, mesh, table_z,
                                  seeds=np.radians([result.joints_deg]), near=previous)
-        joints = list(result.joints_deg) if previous is None or not len(options) else \
-            np.round(options[np.argmin(np.abs(options - previous).max(axis=1))], 4).tolist()
+        joints = _target_joints(options, home if previous is None else previous,
+                                result.joints_deg, settings, mesh, table_z)
         previous = np.asarray(joints)
         result = dataclasses.replace(result, joints_deg=joints)
         pose = sensor_at(result.joints_deg, settings)
@@ -167,28 +393,54 @@ def robot_program(viewpoints, reaches, settings: RobotSettings, mesh=None,
             "targets": targets, "moves": moves,
             "joint_travel_deg": round(sum(m["travel_deg"] for m in moves), 4),
             "moves_free": status.count("free"), "moves_via": status.count("via"),
+            "moves_planned": sum(m.get("via_from") == "planner" for m in moves),
             "moves_colliding": status.count("collides"),
-            "collision_check": {"step_deg": STEP_DEG, "retracts_mm": list(RETRACTS_MM),
-                                "link_radius_mm": settings.link_radius_mm,
-                                "checked": "the arm's links (capsules) and the sensor body "
-                                           "against the part and the table top"}}
+            "collision_check": collision_check_block(settings)}
+
+
+def collision_check_block(settings: RobotSettings) -> dict:
+    """program.json's ``collision_check``: how every move was checked and cleared."""
+    return {"step_deg": STEP_DEG, "retracts_mm": list(RETRACTS_MM),
+            "link_radius_mm": settings.link_radius_mm,
+            "checked": "the arm's links (capsules) and the sensor body against the part, the "
+                       "table top and the pedestal, every step_deg of the largest joint change",
+            "via_from": {"retract": "via points backing the sensor off along its axis at both "
+                                    "ends (retract_mm), by way of the home pose if need be",
+                         "planner": "a joint-space path planned where the retracts do not "
+                                    "clear the move: OMPL's RRTConnect over the joint limits "
+                                    "(deg), states and legs checked as above, then simplified; "
+                                    "its corners are the via points, every leg checked again"},
+            "moves_via": "moves with via points from either; moves_planned: the planner's",
+            "planner": {**PLANNER, "library": "OMPL " + _ompl_version()}}
+
+
+def _ompl_version() -> str:
+    from importlib import metadata
+
+    try:
+        return metadata.version("ompl")
+    except metadata.PackageNotFoundError:
+        return "(not installed)"
 
 
 def program_csv(program: dict) -> str:
     """program.csv's text: a row per target in tour order, joints in degrees, the sensor pose
-    (mm, base frame), the joint travel from the previous target and how the move goes."""
+    (mm, base frame), the joint travel from the previous target and how the move to it goes
+    (free, via, collides; its via points and where they came from: retract or planner)."""
     dof = len(program["targets"][0]["joints_deg"]) if program["targets"] else 6
     moves = {m["to"]: m for m in program["moves"]}
     handle = io.StringIO()
     out = csv.writer(handle, lineterminator="\n")
     out.writerow(["order", "viewpoint", "k", "cause", "shots",
                   *[f"j{j + 1}_deg" for j in range(dof)], "x_mm", "y_mm", "z_mm",
-                  "vx", "vy", "vz", "up_x", "up_y", "up_z", "travel_deg", "move", "via_points"])
+                  "vx", "vy", "vz", "up_x", "up_y", "up_z", "travel_deg", "move", "via_points",
+                  "via_from"])
     for t in program["targets"]:
         move = moves.get(t["order"], {"status": "start", "via_deg": []})
         out.writerow([t["order"], t["viewpoint"], t["k"], t["cause"], t["shots"],
                       *t["joints_deg"], *t["position_mm"], *t["direction"], *t["up"],
-                      t["travel_deg"], move["status"], len(move["via_deg"])])
+                      t["travel_deg"], move["status"], len(move["via_deg"]),
+                      move.get("via_from", "")])
     return handle.getvalue()
 
 

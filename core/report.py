@@ -99,7 +99,7 @@ def loop_report(loop, world, out=None, progress=None, map_settings=None) -> dict
                   "time_s": round(loop.reach_test.time_s, 4),
                   **tour_block(loop.viewpoints, reaches)},
         "program": {k: program[k] for k in ("joint_travel_deg", "moves_free", "moves_via",
-                                            "moves_colliding", "time_s")},
+                                            "moves_planned", "moves_colliding", "time_s")},
         "error_map": error_block,
         "seed": loop.seed,
         "settings": {k: settings.format_value(v) for k, v in values.items()},
@@ -114,7 +114,8 @@ def loop_report(loop, world, out=None, progress=None, map_settings=None) -> dict
     say(f"  stop: {loop.stop['reason']} at k={loop.stop['k']}; the {loop.robot.title} reaches "
         f"{report['robot']['reachable_fraction']:.0%} of the viewpoints; unreachable surface "
         f"{unreachable['share']:.3f}; program: {program['moves_free']} free moves, "
-        f"{program['moves_via']} with via points, {program['moves_colliding']} colliding"
+        f"{program['moves_via']} with via points ({program['moves_planned']} planned), "
+        f"{program['moves_colliding']} colliding"
         + ("" if loop.require_reach else " (sensor-only study: reach not required)")
         + (f" -> {out}" if out is not None else ""))
     return report

@@ -5,6 +5,11 @@ inverse kinematics for a viewpoint, and collision checks of the sensor and the l
 PUMA 560: standard DH parameters (Corke & Armstrong-Hélouvry, ICRA 1994), without the pedestal:
 the base frame's origin is at the shoulder. Joint limits: Corke's MATLAB toolbox, after Wang &
 Chen 1991. Metres and radians inside this module; mm and degrees at its interface.
+
+Pinocchio builds the models; for a serial chain of revolute joints (every arm named here)
+forward kinematics and the IK's damped least squares run compiled (:func:`chain`, numba),
+and :func:`collisions` checks a batch of configurations at once, coal answering only what the
+table top and the bounding boxes and spheres leave open.
 """
 
 from __future__ import annotations
@@ -23,9 +28,10 @@ import coal
 import numpy as np
 import pinocchio as pin
 
+from core.compiled import jit
 from core.errors import InputError
 from core.settings import need, need_finite, setting
-from core.viewpoint import Viewpoint, rolled, sensor_frame
+from core.viewpoint import Viewpoint, sensor_frame
 
 # (d, a, alpha) per joint, metres and radians
 DH = ((0.0, 0.0, math.pi / 2), (0.0, 0.4318, 0.0), (0.15005, 0.0203, -math.pi / 2),
@@ -306,8 +312,257 @@ def arm(settings: RobotSettings | None = None) -> Arm:
 
 def flange_pose(q, robot: Arm | None = None) -> np.ndarray:
     """(4, 4) float: the flange in the base frame (m) at joint angles ``q`` (nq,) rad."""
+    return chain_points(q, robot)[1][0]
+
+
+# --- compiled kinematics of a serial chain of revolute joints (metres, radians) -------------
+# Pinocchio answers one configuration per call from Python, and the IK's few dozen steps per
+# seed, the reach test's thousands of poses and the program's move checks made the call
+# overhead the robot's main cost; these kernels do the same algebra compiled (core.compiled).
+
+
+@jit
+def _times(a, b, out):
+    """``out`` (4, 4) = a @ b for rigid transforms (4, 4), written out (no BLAS call)."""
+    for r in range(3):
+        for c in range(4):
+            out[r, c] = a[r, 0] * b[0, c] + a[r, 1] * b[1, c] + a[r, 2] * b[2, c]
+        out[r, 3] += a[r, 3]
+    out[3, :3] = 0.0
+    out[3, 3] = 1.0
+
+
+@jit
+def _joint_frames(placements, axes, q, frames):
+    """Fill ``frames`` (nq, 4, 4) with each joint's frame in the base frame at ``q`` (nq,)
+    rad: the parent's frame times the joint's placement (nq, 4, 4) times its turn about its
+    unit axis (nq, 3) (Rodrigues)."""
+    turn, local = np.eye(4), np.empty((4, 4))
+    for i in range(q.shape[0]):  # six or seven joints
+        x, y, z = axes[i, 0], axes[i, 1], axes[i, 2]
+        c, s = math.cos(q[i]), math.sin(q[i])
+        v = 1.0 - c
+        turn[0, 0], turn[0, 1], turn[0, 2] = c + x * x * v, x * y * v - z * s, x * z * v + y * s
+        turn[1, 0], turn[1, 1], turn[1, 2] = y * x * v + z * s, c + y * y * v, y * z * v - x * s
+        turn[2, 0], turn[2, 1], turn[2, 2] = z * x * v - y * s, z * y * v + x * s, c + z * z * v
+        _times(placements[i], turn, local)
+        if i == 0:
+            frames[0] = local
+        else:
+            _times(frames[i - 1], local, frames[i])
+
+
+@jit
+def _chain_points(placements, axes, tip, tip_joint, qs, points, flanges):
+    """For each configuration of ``qs`` (n, nq) rad: the joint origins and the flange's
+    (``points`` (n, nq + 1, 3), m) and the flange's pose (``flanges`` (n, 4, 4), m); the
+    flange is ``tip`` (4, 4) in joint ``tip_joint``'s frame."""
+    frames = np.empty((qs.shape[1], 4, 4))
+    for n in range(qs.shape[0]):  # configurations
+        _joint_frames(placements, axes, qs[n], frames)
+        _times(frames[tip_joint], tip, flanges[n])
+        points[n, :-1] = frames[:, :3, 3]
+        points[n, -1] = flanges[n, :3, 3]
+
+
+@jit
+def _log6(pose, out):
+    """``out`` (6,): the twist (linear, angular) of ``pose`` (4, 4), as Pinocchio's log6
+    gives it; the angle in [0, π], its axis from the symmetric part near a half turn."""
+    cosine = min(max((pose[0, 0] + pose[1, 1] + pose[2, 2] - 1.0) / 2.0, -1.0), 1.0)
+    t = math.acos(cosine)
+    sx, sy, sz = pose[2, 1] - pose[1, 2], pose[0, 2] - pose[2, 0], pose[1, 0] - pose[0, 1]
+    if t < 1e-4:  # skew = 2 sin(t) axis
+        f = 0.5 * (1.0 + t * t / 6.0)
+        wx, wy, wz = f * sx, f * sy, f * sz
+    elif t < math.pi - 1e-3:
+        f = t / (2.0 * math.sin(t))
+        wx, wy, wz = f * sx, f * sy, f * sz
+    else:  # near a half turn: a row of (1 - cos) a aᵀ, its sign from skew
+        k = 0
+        for i in range(1, 3):
+            if pose[i, i] > pose[k, k]:
+                k = i
+        ax = (pose[k, 0] + pose[0, k]) / 2.0 - (cosine if k == 0 else 0.0)
+        ay = (pose[k, 1] + pose[1, k]) / 2.0 - (cosine if k == 1 else 0.0)
+        az = (pose[k, 2] + pose[2, k]) / 2.0 - (cosine if k == 2 else 0.0)
+        f = t / math.sqrt(ax * ax + ay * ay + az * az)
+        if ax * sx + ay * sy + az * sz < 0.0:
+            f = -f
+        wx, wy, wz = f * ax, f * ay, f * az
+    px, py, pz = pose[0, 3], pose[1, 3], pose[2, 3]
+    t2 = wx * wx + wy * wy + wz * wz
+    t = math.sqrt(t2)
+    if t < 1e-4:
+        alpha, beta = 1.0 - t2 / 12.0 - t2 * t2 / 720.0, 1.0 / 12.0 + t2 / 720.0
+    else:
+        st, ct = math.sin(t), math.cos(t)
+        alpha, beta = t * st / (2.0 * (1.0 - ct)), 1.0 / t2 - st / (2.0 * t * (1.0 - ct))
+    dot = beta * (wx * px + wy * py + wz * pz)
+    out[0] = alpha * px - 0.5 * (wy * pz - wz * py) + dot * wx
+    out[1] = alpha * py - 0.5 * (wz * px - wx * pz) + dot * wy
+    out[2] = alpha * pz - 0.5 * (wx * py - wy * px) + dot * wz
+    out[3], out[4], out[5] = wx, wy, wz
+
+
+@jit
+def _local_jacobian(frames, axes, flange, tip_joint, jac):
+    """``jac`` (6, nq): the flange's Jacobian in its own frame (linear rows, then angular), as
+    Pinocchio's LOCAL frame Jacobian; joints past ``tip_joint`` do not move it."""
+    jac[:] = 0.0
+    for j in range(tip_joint + 1):  # the joints that carry the flange
+        f, a = frames[j], axes[j]  # the joint's axis w in the base frame, its lever r
+        wx = f[0, 0] * a[0] + f[0, 1] * a[1] + f[0, 2] * a[2]
+        wy = f[1, 0] * a[0] + f[1, 1] * a[1] + f[1, 2] * a[2]
+        wz = f[2, 0] * a[0] + f[2, 1] * a[1] + f[2, 2] * a[2]
+        rx, ry, rz = flange[0, 3] - f[0, 3], flange[1, 3] - f[1, 3], flange[2, 3] - f[2, 3]
+        vx, vy, vz = wy * rz - wz * ry, wz * rx - wx * rz, wx * ry - wy * rx
+        for r in range(3):  # in the flange's frame: its rotation's transpose
+            jac[r, j] = flange[0, r] * vx + flange[1, r] * vy + flange[2, r] * vz
+            jac[3 + r, j] = flange[0, r] * wx + flange[1, r] * wy + flange[2, r] * wz
+
+
+@jit
+def _damped_step(jac, error, step):
+    """``step`` (nq,) = Jᵀ (J Jᵀ + 1e-8 I)⁻¹ e for ``jac`` (6, nq) and ``error`` (6,): the
+    6 x 6 system by Cholesky, written out."""
+    a = np.empty((6, 6))
+    for r in range(6):
+        for c in range(r + 1):
+            a[r, c] = jac[r] @ jac[c] + (1e-8 if r == c else 0.0)
+    for c in range(6):  # a = L Lᵀ, L in the lower triangle
+        for r in range(c):
+            a[c, c] -= a[c, r] * a[c, r]
+        a[c, c] = math.sqrt(a[c, c])
+        for r in range(c + 1, 6):
+            for k in range(c):
+                a[r, c] -= a[r, k] * a[c, k]
+            a[r, c] /= a[c, c]
+    x = error.copy()
+    for r in range(6):  # L y = e, then Lᵀ x = y
+        for k in range(r):
+            x[r] -= a[r, k] * x[k]
+        x[r] /= a[r, r]
+    for r in range(5, -1, -1):
+        for k in range(r + 1, 6):
+            x[r] -= a[k, r] * x[k]
+        x[r] /= a[r, r]
+    for j in range(step.shape[0]):
+        step[j] = jac[0, j] * x[0] + jac[1, j] * x[1] + jac[2, j] * x[2] + jac[3, j] * x[
+            3] + jac[4, j] * x[4] + jac[5, j] * x[5]
+
+
+@jit
+def _dls(placements, axes, tip, tip_joint, goal, q, iterations, tolerance, abandon_after):
+    """Damped least squares from ``q`` (nq,) rad towards the flange pose ``goal`` (4, 4) m:
+    (True, q) at a solution, else (False, q). The scheme of :func:`_solve`'s Pinocchio loop."""
+    nq = q.shape[0]
+    q = q.copy()
+    frames, flange, inverse, off = (np.empty((nq, 4, 4)), np.empty((4, 4)), np.eye(4),
+                                    np.empty((4, 4)))
+    error, jac, step = np.empty(6), np.empty((6, nq)), np.empty(nq)
+    for i in range(iterations):  # a few to a few dozen steps of a 6 x 6 solve
+        _joint_frames(placements, axes, q, frames)
+        _times(frames[tip_joint], tip, flange)
+        for r in range(3):  # the flange's inverse, then the goal in the flange's frame
+            for c in range(3):
+                inverse[r, c] = flange[c, r]
+            inverse[r, 3] = -(flange[0, r] * flange[0, 3] + flange[1, r] * flange[1, 3]
+                              + flange[2, r] * flange[2, 3])
+        _times(inverse, goal, off)
+        _log6(off, error)
+        size = error @ error
+        if size < tolerance ** 2:
+            return True, q
+        if i == abandon_after and size > 1e-4:  # still far: a pose it will not reach
+            return False, q
+        _local_jacobian(frames, axes, flange, tip_joint, jac)
+        _damped_step(jac, error, step)
+        q += step
+    return False, q
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class Chain:
+    """An arm as the compiled kinematics see it: revolute joints in series.
+
+    Attributes
+    ----------
+    placements : (nq, 4, 4) float
+        Each joint's frame in its parent's at zero angle (m).
+    axes : (nq, 3) float
+        Each joint's unit axis in its own frame.
+    tip : (4, 4) float
+        The flange in the frame of joint ``tip_joint`` (m).
+    tip_joint : int
+        The joint (0-based) the flange sits on.
+    """
+
+    placements: np.ndarray
+    axes: np.ndarray
+    tip: np.ndarray
+    tip_joint: int
+
+
+@functools.lru_cache(maxsize=8)
+def chain(robot: Arm) -> Chain | None:
+    """The arm as a serial chain of revolute joints (:class:`Chain`), or None where its model
+    is not one (a prismatic or branching joint): Pinocchio computes it then. Checked against
+    Pinocchio's forward kinematics at a few configurations."""
+    m = robot.model
+    if any(m.parents[i] != i - 1 for i in range(1, m.njoints)):
+        return None
+    data = m.createData()
+    zero = np.zeros(m.nq)
+    pin.forwardKinematics(m, data, zero)
+    rest = [data.oMi[i].homogeneous.copy() for i in range(1, m.njoints)]
+    axes = []
+    for j in range(m.nq):  # turn each joint alone by 1 rad: its frame turns about its axis
+        pin.forwardKinematics(m, data, np.eye(m.nq)[j])
+        turn = np.linalg.inv(rest[j]) @ data.oMi[j + 1].homogeneous
+        axes.append(pin.log3(turn[:3, :3]))
+        if abs(np.linalg.norm(axes[-1]) - 1.0) > 1e-9 or np.abs(turn[:3, 3]).max() > 1e-9:
+            return None
+    frame = m.frames[robot.flange]
+    out = Chain(np.array([m.jointPlacements[i].homogeneous for i in range(1, m.njoints)]),
+                np.array(axes), frame.placement.homogeneous.copy(), frame.parentJoint - 1)
+    if out.tip_joint < 0:
+        return None
+    rng = np.random.default_rng(0)
+    for q in rng.uniform(-math.pi, math.pi, (5, m.nq)):  # the same as Pinocchio's, or unused
+        points, flanges = _compiled_points(out, q[None])
+        pin.framesForwardKinematics(m, data, q)
+        expected = [data.oMi[i].translation for i in range(1, m.njoints)]
+        if np.abs(points[0, :-1] - expected).max() > 1e-9 or np.abs(
+                flanges[0] - data.oMf[robot.flange].homogeneous).max() > 1e-9:
+            return None
+    return out
+
+
+def _compiled_points(kin: Chain, qs) -> tuple[np.ndarray, np.ndarray]:
+    """Joint origins and flange (n, nq + 1, 3) and the flange's pose (n, 4, 4), m, at ``qs``
+    (n, nq) rad, by the compiled kernel."""
+    qs = np.ascontiguousarray(qs, float)
+    points, flanges = np.empty((len(qs), qs.shape[1] + 1, 3)), np.empty((len(qs), 4, 4))
+    _chain_points(kin.placements, kin.axes, kin.tip, kin.tip_joint, qs, points, flanges)
+    return points, flanges
+
+
+def chain_points(qs, robot: Arm | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """(n, nq + 1, 3) float: the joint origins and the flange's at each configuration of
+    ``qs`` (n, nq) rad, and (n, 4, 4) float the flange's pose; base frame, m."""
     robot = robot or arm()
-    return robot.forward(q).oMf[robot.flange].homogeneous.copy()
+    qs = np.atleast_2d(np.asarray(qs, float))
+    kin = chain(robot)
+    if kin is not None:
+        return _compiled_points(kin, qs)
+    points, flanges = [], []
+    for q in qs:  # Pinocchio, one configuration at a time
+        data = robot.forward(q)
+        points.append([data.oMi[j].translation for j in range(1, robot.model.njoints)]
+                      + [data.oMf[robot.flange].translation])
+        flanges.append(data.oMf[robot.flange].homogeneous)
+    return np.array(points).reshape(len(qs), -1, 3), np.array(flanges).reshape(-1, 4, 4)
 
 
 def _equivalents(q, robot: Arm) -> tuple[np.ndarray, np.ndarray]:
@@ -334,7 +589,13 @@ def _within_limits(q, robot: Arm | None = None, near=None) -> np.ndarray | None:
 
 
 def _solve(robot: Arm, data, goal: pin.SE3, q, iterations: int, tolerance: float):
-    """Damped least squares from ``q`` (the upstream example's scheme): q or None."""
+    """Damped least squares from ``q`` (the upstream example's scheme): q or None; compiled
+    (:func:`_dls`) for a serial revolute chain, else Pinocchio's loop."""
+    kin = chain(robot)
+    if kin is not None:
+        found, q = _dls(kin.placements, kin.axes, kin.tip, kin.tip_joint, goal.homogeneous,
+                        np.asarray(q, float), iterations, tolerance, ABANDON_AFTER)
+        return q if found else None
     m, frame = robot.model, robot.flange
     q = np.array(q, float)
     for i in range(iterations):  # a few to a few dozen steps of a 6x6 solve
@@ -472,7 +733,8 @@ def sensor_collides(viewpoint: Viewpoint, mesh, settings: RobotSettings | None =
         return True
     if table_z is not None and _collides(coal.Box(*extents), pose, *pedestal(settings, table_z)):
         return True
-    if mesh is None or not _boxes_meet(corners.min(axis=0), corners.max(axis=0), mesh.bounds):
+    if mesh is None or not _boxes_meet(corners.min(axis=0), corners.max(axis=0),
+                                       part_bounds(mesh)):
         return False
     return _collides(coal.Box(*extents), pose, part_model(mesh))
 
@@ -507,34 +769,216 @@ def link_segments(joints_deg, robot: Arm | None = None) -> np.ndarray:
     return segments[np.linalg.norm(segments[:, 1] - segments[:, 0], axis=1) >= 1.0]
 
 
+def part_bounds(mesh) -> np.ndarray:
+    """(2, 3) float: the placed part's axis-aligned bounds (mm), read once per mesh object
+    (trimesh hashes the vertices on every read of ``bounds``)."""
+    key = id(mesh)
+    if key not in _BOUNDS:
+        _BOUNDS[key] = np.array(mesh.bounds, float)
+        weakref.finalize(mesh, _BOUNDS.pop, key, None)
+    return _BOUNDS[key]
+
+
+_BOUNDS: dict = {}
+_REQUEST = coal.CollisionRequest()
+MARGIN_MM = 1.0  # slack of the bounding-sphere rejects before coal: they never decide a hit
+
+
+def _coal_meets(shape, rotation, translation, other, other_pose) -> bool:
+    """Whether ``shape`` at (``rotation`` (3, 3), ``translation`` (3,)) mm meets ``other`` at
+    ``other_pose`` (coal)."""
+    result = coal.CollisionResult()
+    coal.collide(shape, coal.Transform3s(rotation, translation), other, other_pose, _REQUEST,
+                 result)
+    return result.isCollision()
+
+
+def _xy_distance(a, b) -> np.ndarray:
+    """(...) float: the distance of the base axis from the segments ``a``-``b`` (..., 3) seen
+    from above (mm)."""
+    d = b[..., :2] - a[..., :2]
+    length2 = np.maximum((d * d).sum(-1), 1e-12)
+    t = np.clip(-(a[..., :2] * d).sum(-1) / length2, 0.0, 1.0)
+    return np.linalg.norm(a[..., :2] + t[..., None] * d, axis=-1)
+
+
+class _Scene:
+    """What the configurations of one batch meet: the part's BVH and bounds, the pedestal
+    (its column, pose, top and foot, mm) and the table top; the sizes of links and sensor."""
+
+    def __init__(self, settings: RobotSettings, mesh, table_z):
+        self.settings, self.table_z = settings, table_z
+        self.part = part_model(mesh) if mesh is not None else None
+        self.bounds = part_bounds(mesh) if mesh is not None else None
+        self.column = pedestal(settings, table_z) if table_z is not None else None
+        self.top = float(arm(settings).shoulder_m[2] * 1000.0)
+        length, height = settings.sensor_box_mm
+        self.extents = np.array([length, height, _sensor_depth(settings.tool_xyz_mm,
+                                                               settings.tool_rpy_deg)])
+        self.offset = np.array([length / 2 - 45.0, 0.0, -self.extents[2] / 2])
+        self.tool = tool_transform(settings)
+
+    def near_column(self, low_z, high_z, distance, reach) -> np.ndarray:
+        """Whether a body from ``low_z`` to ``high_z`` (mm) whose points lie within ``reach``
+        of a point ``distance`` from the base axis may meet the pedestal (bool, ...)."""
+        if self.table_z is None:
+            return np.zeros(np.shape(distance), bool)
+        slack = self.settings.pedestal_radius_mm + reach + MARGIN_MM
+        return (distance <= slack) & (low_z <= self.top + reach + MARGIN_MM) & (
+            high_z >= self.table_z - reach - MARGIN_MM)
+
+    def near_part(self, low, high) -> np.ndarray:
+        """Whether the boxes ``low``..``high`` (..., 3) mm overlap the part's bounds."""
+        if self.bounds is None:
+            return np.zeros(low.shape[:-1], bool)
+        return (low <= self.bounds[1]).all(-1) & (high >= self.bounds[0]).all(-1)
+
+
+def _scene(settings: RobotSettings, mesh, table_z) -> _Scene:
+    """The :class:`_Scene` of a cell, made once per settings, mesh object and table."""
+    key = (settings, id(mesh), table_z)
+    if key not in _SCENES:
+        if len(_SCENES) > 32:
+            _SCENES.clear()
+        _SCENES[key] = _Scene(settings, mesh, table_z)
+        if mesh is not None:
+            weakref.finalize(mesh, _SCENES.pop, key, None)  # forgotten with the mesh
+    return _SCENES[key]
+
+
+_SCENES: dict = {}
+
+
+def _link_checks(scene: _Scene, points):
+    """The links' checks at each configuration, in the order of the description list: per
+    link the table top, the pedestal, the part. Returns (sure (n, 3s) bool, maybe (n, 3s)
+    bool, descriptions, the capsules' segments (n, s, 2, 3) mm)."""
+    r = scene.settings.link_radius_mm
+    segments = np.stack([points[:, :-1], points[:, 1:]], axis=2)
+    keep = np.linalg.norm(segments[0, :, 1] - segments[0, :, 0], axis=1) >= 1.0
+    segments = segments[:, keep]
+    a, b = segments[:, :, 0], segments[:, :, 1]
+    low, high = np.minimum(a, b), np.maximum(a, b)
+    radial_a, radial_b = np.linalg.norm(a[..., :2], axis=-1), np.linalg.norm(b[..., :2], axis=-1)
+    table = np.zeros(a.shape[:2], bool) if scene.table_z is None else (
+        (low[..., 2] - r < scene.table_z) & (np.maximum(radial_a, radial_b) > r))
+    near_base = np.minimum(radial_a, radial_b) < scene.settings.pedestal_radius_mm
+    column = ~near_base & scene.near_column(low[..., 2], high[..., 2], _xy_distance(a, b), r)
+    part = scene.near_part(low - r, high + r)
+    n, s = a.shape[:2]
+    zeros = np.zeros((n, s), bool)
+    sure = np.stack([table, zeros, zeros], axis=2).reshape(n, 3 * s)
+    maybe = np.stack([zeros, column, part], axis=2).reshape(n, 3 * s)
+    what = [f"link {i + 1} and the {thing}" for i in range(s)
+            for thing in ("table", "pedestal", "part")]
+    return sure, maybe, what, segments
+
+
+def _sensor_checks(scene: _Scene, poses):
+    """The sensor body's checks at each base-from-sensor pose ``poses`` (n, 4, 4) mm (the
+    table top, the pedestal, the part, as :func:`sensor_collides`): (sure (n, 3) bool, maybe
+    (n, 3) bool, the boxes' rotations (n, 3, 3) and centres (n, 3), mm)."""
+    rotations = poses[:, :3, :3]
+    centres = rotations @ scene.offset + poses[:, :3, 3]
+    corners = (_CORNERS * scene.extents) @ rotations.transpose(0, 2, 1) + centres[:, None]
+    low, high = corners.min(axis=1), corners.max(axis=1)
+    n = len(poses)
+    table = np.zeros(n, bool) if scene.table_z is None else low[:, 2] < scene.table_z
+    half = float(np.linalg.norm(scene.extents)) / 2  # the box within a sphere this wide
+    column = scene.near_column(centres[:, 2], centres[:, 2],
+                               np.linalg.norm(centres[:, :2], axis=1), half)
+    part = scene.near_part(low, high)
+    zeros = np.zeros(n, bool)
+    return (np.stack([table, zeros, zeros], 1), np.stack([zeros, column, part], 1),
+            rotations, centres)
+
+
+def _held_poses(scene: _Scene, flanges) -> np.ndarray:
+    """(n, 4, 4) float: the base-from-sensor poses (mm) that flange poses (n, 4, 4) m hold."""
+    poses = flanges.copy()
+    poses[:, :3, 3] *= 1000.0
+    return poses @ scene.tool
+
+
+def _against(scene: _Scene, check: int):
+    """What a check meets, as coal's (shape, pose): check 1 of a body the pedestal, 2 the
+    part (0, the table top, needs no coal)."""
+    return scene.column if check % 3 == 1 else (scene.part, _IDENTITY)
+
+
+def sensor_hits(poses, settings: RobotSettings, mesh=None,
+                table_z: float | None = None) -> np.ndarray:
+    """(n,) bool: whether the sensor body at each base-from-sensor pose ``poses`` (n, 4, 4) mm
+    meets the part, the table top or the pedestal: :func:`sensor_collides` of each, in one
+    batch (the table top and the bounding boxes and spheres for all, coal where they cannot
+    tell)."""
+    scene = _scene(settings, mesh, table_z)
+    sure, maybe, rotations, centres = _sensor_checks(scene, np.asarray(poses, float))
+    hits = sure.any(axis=1)
+    box = coal.Box(*scene.extents)
+    for c in np.flatnonzero(~hits & maybe.any(axis=1)):  # the poses left open
+        hits[c] = any(_coal_meets(box, rotations[c], centres[c], *_against(scene, k))
+                      for k in np.flatnonzero(maybe[c]))
+    return hits
+
+
+def collisions(joints_deg, settings: RobotSettings, mesh=None, table_z: float | None = None,
+               sensor: bool = True, order=None) -> tuple[int, str] | None:
+    """The first configuration of ``joints_deg`` (n, nq) deg, taken in ``order`` (indices;
+    default as given), at which the arm's links or (with ``sensor``) the sensor body meet the
+    part, the table top or the pedestal: (its index, what), or None where none does.
+
+    The checks and their order are :func:`arm_collision`'s and then :func:`sensor_collides`'s
+    of the sensor where the configuration holds it; what is "link i and the table" (or "...
+    the pedestal", "... the part") or "the sensor and the part or table". Forward kinematics
+    runs once for the batch (compiled), the table top and the bounding boxes and spheres that
+    rule a check out are tested for all configurations at once, and coal answers only the
+    checks they leave open, in order, stopping at the first hit.
+    """
+    robot = arm(settings)
+    q = np.radians(np.atleast_2d(np.asarray(joints_deg, float)))
+    if not len(q):
+        return None
+    points, flanges = chain_points(q, robot)
+    scene = _scene(settings, mesh, table_z)
+    sure, maybe, what, segments = _link_checks(scene, points * 1000.0)
+    links = sure.shape[1]
+    if sensor:
+        sensor_sure, sensor_maybe, rotations, centres = _sensor_checks(
+            scene, _held_poses(scene, flanges))
+        sure, maybe = np.hstack([sure, sensor_sure]), np.hstack([maybe, sensor_maybe])
+        what = what + ["the sensor and the part or table"] * 3
+    open_ = sure | maybe
+    for c in (range(len(q)) if order is None else order):  # configurations, in order
+        for k in np.flatnonzero(open_[c]):  # its open checks, in order
+            if sure[c, k]:
+                return int(c), what[k]
+            if k < links:
+                a, b = segments[c, k // 3]
+                shape = coal.Capsule(max(settings.link_radius_mm, 1e-3),
+                                     float(np.linalg.norm(b - a)))
+                rotation, centre = _z_to((b - a) / np.linalg.norm(b - a)), (a + b) / 2
+            else:
+                shape = coal.Box(*scene.extents)
+                rotation, centre = rotations[c], centres[c]
+            if _coal_meets(shape, rotation, centre, *_against(scene, k)):
+                return int(c), what[k]
+    return None
+
+
+_IDENTITY = coal.Transform3s()
+
+
 def arm_collision(joints_deg, settings: RobotSettings, mesh=None,
                   table_z: float | None = None) -> str | None:
-    """What the arm's links hit at ``joints_deg``: None, or "the part" / "the table" with the
-    link's number. Links are capsules of ``robot.link_radius_mm`` (coal) between joint
-    origins; the base below the first joint is the pedestal and is not checked."""
-    radius = settings.link_radius_mm
-    part = part_model(mesh) if mesh is not None else None
-    for i, (a, b) in enumerate(link_segments(joints_deg, arm(settings))):  # six or so links
-        if table_z is not None and min(a[2], b[2]) - radius < table_z and max(
-                np.linalg.norm(a[:2]), np.linalg.norm(b[:2])) > radius:
-            # below the table top, away from the pedestal's own column
-            return f"link {i + 1} and the table"
-        axis = b - a
-        length = float(np.linalg.norm(axis))
-        pose = np.eye(4)
-        pose[:3, :3] = _z_to(axis / length)
-        pose[:3, 3] = (a + b) / 2
-        capsule = coal.Capsule(max(radius, 1e-3), length)
-        near_base = min(np.linalg.norm(a[:2]), np.linalg.norm(b[:2])) < settings.pedestal_radius_mm
-        if table_z is not None and not near_base and _collides(capsule, pose,
-                                                               *pedestal(settings, table_z)):
-            return f"link {i + 1} and the pedestal"  # a link that reaches back down the column
-        if part is None or not _boxes_meet(np.minimum(a, b) - radius, np.maximum(a, b) + radius,
-                                           mesh.bounds):
-            continue  # the capsule's box misses the part's: no need to ask coal
-        if _collides(capsule, pose, part):
-            return f"link {i + 1} and the part"
-    return None
+    """What the arm's links hit at ``joints_deg`` (nq,) deg: None, or "link i and the part"
+    (or "... the table", "... the pedestal"). Links are capsules of ``robot.link_radius_mm``
+    (coal) between joint origins, checked in order, each against the table top (below it,
+    away from the pedestal's own column), the pedestal (a link not starting at its column)
+    and the part; the base below the first joint is the pedestal and is not checked. One
+    configuration of :func:`collisions`."""
+    hit = collisions(np.asarray(joints_deg, float)[None], settings, mesh, table_z, sensor=False)
+    return None if hit is None else hit[1]
 
 
 def _z_to(direction) -> np.ndarray:
@@ -552,10 +996,7 @@ def arm_points(joints_deg, robot: Arm | None = None) -> np.ndarray:
     """(nq + 1, 3) float: the origins of the joint frames and of the flange at ``joints_deg``,
     in the base frame (mm), for drawing the arm as a chain of links (for the PUMA 560, joints
     1 and 2 sit at the shoulder, the base origin; 4-6 and the flange at the wrist centre)."""
-    robot = robot or arm()
-    data = robot.forward(np.radians(np.asarray(joints_deg, float)))
-    origins = [data.oMi[j].translation for j in range(1, robot.model.njoints)]
-    return np.array(origins + [data.oMf[robot.flange].translation]) * 1000.0
+    return chain_points(np.radians(np.asarray(joints_deg, float)), robot)[0][0] * 1000.0
 
 
 def _singular(robot: Arm, q, settings: RobotSettings) -> bool:
@@ -604,8 +1045,11 @@ def reach(viewpoint: Viewpoint, settings: RobotSettings | None = None, mesh=None
     violated = np.zeros(m.nq, int)
     any_solution = singular = False
     blocked = None
-    for roll in angles:  # a dozen rolls about the view axis at most
-        if roll and sensor_collides(rolled(viewpoint, roll), mesh, settings, table_z):
+    turned = None
+    for k, roll in enumerate(angles):  # a dozen rolls about the view axis at most
+        if roll and turned is None:  # every roll's sensor body checked at once, when asked
+            turned = sensor_hits(base_from_sensor @ _z_turns(angles), settings, mesh, table_z)
+        if roll and turned[k]:
             continue  # turned, the sensor body meets the part or the table
         turn = np.eye(4)
         turn[:3, :3] = pin.utils.rotate("z", math.radians(roll))
@@ -655,6 +1099,16 @@ def reach(viewpoint: Viewpoint, settings: RobotSettings | None = None, mesh=None
                            "of 0)" if robot.name == "puma560" else
                            f"wrist singularity (within {settings.wrist_singular_deg:g}° of one)")
     return unreachable(f"joint limit of joint {int(np.argmax(violated)) + 1}")
+
+
+def _z_turns(angles_deg) -> np.ndarray:
+    """(n, 4, 4) float: turns about z by ``angles_deg`` (n,), as rigid transforms."""
+    a = np.radians(np.asarray(angles_deg, float))
+    turns = np.zeros((len(a), 4, 4))
+    turns[:, 0, 0], turns[:, 0, 1], turns[:, 1, 0], turns[:, 1, 1] = (
+        np.cos(a), -np.sin(a), np.sin(a), np.cos(a))
+    turns[:, 2, 2] = turns[:, 3, 3] = 1.0
+    return turns
 
 
 def configurations(viewpoint: Viewpoint, settings: RobotSettings | None = None, mesh=None,

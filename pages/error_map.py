@@ -177,10 +177,12 @@ if steps and made == made_for:
                     help=f"of {len(loop.viewpoints)} viewpoints; the unreachable are left out")
     shown[1].metric("Moves free", steps["moves_free"])
     shown[2].metric("Moves via", steps["moves_via"],
-                    help="the straight joint path collides; via points back the sensor off")
+                    help="the straight joint path collides; via points back the sensor off, "
+                         f"or a path planned around the part ({steps.get('moves_planned', 0)} "
+                         "of these, OMPL's RRTConnect)")
     shown[3].metric("Moves colliding", steps["moves_colliding"],
-                    help="neither the straight path nor the via points are clear: reported, "
-                         "never hidden")
+                    help="neither the straight path, the via points nor a planned path are "
+                         "clear: reported, never hidden")
     shown[4].metric("Joint travel (deg)", f"{steps['joint_travel_deg']:,.0f}",
                     help="the largest joint change summed over the moves")
     cols = st.columns(2)

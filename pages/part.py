@@ -21,7 +21,7 @@ st.title("Part M: the CAD model and its place in the robot cell")
 
 @st.cache_data(show_spinner=False, max_entries=16)
 def patches(_part, part_key, angle_deg: float):
-    return segment(_part.mesh, angle_deg)
+    return segment(_part.mesh, angle_deg, connected=False)
 
 
 def down_text(direction) -> str:
@@ -90,7 +90,8 @@ with left:
     st.plotly_chart(part_figure(part, faces), key="part_3d")
     st.caption(f"{len(faces)} normal patches (normals within {angle:g}° of their patch's "
                "direction, `plan.patch_angle_deg`), each in its own colour: f0 tiles each "
-               "patch's bounding box with fields of view.")
+               "patch's bounding box with fields of view, every face of one direction "
+               "together, wherever it lies.")
 
 st.subheader("Placement in the robot cell")
 cell = common.cell_settings(part)

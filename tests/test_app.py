@@ -212,7 +212,9 @@ def test_sensor_preview_shows_fringes_causes_and_points_and_polish_makes_glare()
 def test_plan_page_opened_directly_shows_a_finished_plan():
     from core.export import TABLE1_COLUMNS
 
-    at = opened("plan", QUICK)
+    # the pillar at the far end of a longer table: some of its far side is out of reach
+    at = opened("plan", {**QUICK, "cell.work_point_mm": (850.0, 0.0),
+                         "cell.table_mm": (1600.0, 800.0)})
     assert not at.error and not at.warning
     assert any("finished plan" in i.value for i in at.info)
     assert any("Switch K closed" in s.value for s in at.success)

@@ -5,7 +5,7 @@ import math
 import numpy as np
 import pytest
 
-from core.robot import (DH, NAMED_DEG, RobotSettings, flange_pose, inverse_kinematics, model,
+from core.robot import (DH, LIMITS_DEG, NAMED_DEG, RobotSettings, flange_pose, inverse_kinematics, model,
                         reach, tool_transform, tour)
 from core.viewpoint import looking_at
 
@@ -107,11 +107,23 @@ def test_every_view_of_v0_is_reachable_when_reach_is_required(name):
     part, _ = load_sample(name)
     plan = PlanSettings()
     surf = surface(part, plan.fixture_z(part))
-    views, _ = initial_viewpoints(surf, TaskConstraints(), plan, reach_test=ReachTest(
-        mesh=surf.mesh, table_z=plan.fixture_z(part)), require_reach=True)
+    from core.program import configuration_collision, sensor_at
+
+    table_z = plan.fixture_z(part)
+    test = ReachTest(mesh=surf.mesh, table_z=table_z)
+    views, _ = initial_viewpoints(surf, TaskConstraints(), plan, reach_test=test,
+                                  require_reach=True)
     assert len(views) >= 2
-    assert all(reach(v, mesh=surf.mesh, table_z=plan.fixture_z(part), rolls=False).reachable
-               for v in views)
+    settings = RobotSettings()
+    for view in views:  # the joints the arm holds it with: at the view, clear, within limits
+        held = test.reach(view)
+        assert held.reachable, view
+        at = sensor_at(held.joints_deg, settings)
+        np.testing.assert_allclose(at.position, view.position, atol=0.1)
+        assert at.direction @ view.direction > np.cos(np.radians(0.05))
+        assert configuration_collision(held.joints_deg, settings, surf.mesh, table_z) is None
+        low, high = np.array(LIMITS_DEG).T
+        assert ((held.joints_deg >= low - 1e-6) & (held.joints_deg <= high + 1e-6)).all()
 
 
 def test_tour_visits_each_configuration_once_and_beats_the_given_order():

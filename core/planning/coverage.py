@@ -8,6 +8,8 @@ import dataclasses
 
 import numpy as np
 import open3d as o3d
+import scipy.sparse
+import scipy.spatial
 import trimesh
 
 from core import sensor as instrument
@@ -52,6 +54,11 @@ class Surface:
     scene: o3d.t.geometry.RaycastingScene
 
     @property
+    def spacing_mm(self) -> float:
+        """The mean spacing of the samples (mm): the side of the area each stands for."""
+        return float(np.sqrt(self.mesh.area / len(self.points)))
+
+    @property
     def expected_area_mm2(self) -> float:
         return float(self.weight[self.expected].sum())
 
@@ -77,6 +84,20 @@ def surface(part: Part, fixture_z: float | None, spacing_mm: float = 3.0, seed: 
                    fixture_z, scene)
 
 
+def sample_graph(surf: Surface, radius_mm: float) -> scipy.sparse.csr_matrix:
+    """(n, n) sparse adjacency of surface samples closer than ``radius_mm`` with normals on
+    the same side.
+
+    Finer than face adjacency where CAD triangles are large, the same however finely they
+    are tessellated, and the normal test keeps the two sides of a thin wall apart.
+    """
+    pairs = scipy.spatial.cKDTree(surf.points).query_pairs(radius_mm, output_type="ndarray")
+    pairs = pairs[np.einsum("ij,ij->i", surf.normals[pairs[:, 0]], surf.normals[pairs[:, 1]]) > 0.5]
+    n = len(surf.points)
+    graph = scipy.sparse.coo_matrix((np.ones(len(pairs)), pairs.T), shape=(n, n))
+    return (graph + graph.T).tocsr()
+
+
 def unoccluded(scene, points, targets) -> np.ndarray:
     """(n,) bool: nothing of M lies between each point (n, 3) and its target (n, 3)."""
     span = targets - points
@@ -86,37 +107,37 @@ def unoccluded(scene, points, targets) -> np.ndarray:
     return ~scene.test_occlusions(o3d.core.Tensor(rays), tnear=0.0, tfar=1.0).numpy()
 
 
-def measurable(surf: Surface, viewpoint: Viewpoint, tc: TaskConstraints,
-               sensor: SensorConfig | None = None, material: PhongMaterial | None = None,
-               subset: np.ndarray | None = None) -> np.ndarray:
-    """(n,) bool: samples the planner predicts this viewpoint measures.
+PAIRS_PER_BATCH = 2_000_000  # view-sample pairs judged at once (memory: ~100 B a pair)
 
-    With ``subset`` (indices), only those samples are judged and the result has their length.
 
-    A sample counts when it lies in the camera's image and the projector's field, in focus
-    (depth along the axis within D1..D2), within θ2 of the camera and θ1 of the projector
-    (Eqn 2.3), seen by both (ray tests on M), and lit by the nominal material to a fringe
-    modulation above the sensor's minimum without saturating the camera.
-    """
-    sensor = sensor or SensorConfig()
-    material = material or PhongMaterial()
-    pose = sensor_frame(viewpoint)
+def _in_view(surf: Surface, viewpoints, tc: TaskConstraints, sensor: SensorConfig,
+             material: PhongMaterial, index: np.ndarray):
+    """The pairs (view, sample) of ``viewpoints`` (V) and samples ``index`` (m,) where the view
+    sees the sample but for occlusion: (view (p,) int, sample (p,) int, cameras (V, 3),
+    projectors (V, 3)), all views at once in the sensor frames."""
+    poses = np.array([sensor_frame(v) for v in viewpoints])  # (V, 4, 4)
     cam, proj = instrument.camera(tc), instrument.projector(tc, sensor)
-    if subset is not None:
-        surf = dataclasses.replace(surf, points=surf.points[subset], normals=surf.normals[subset],
-                                   expected=surf.expected[subset])
-    u, v, depth = instrument.project(surf.points, pose, cam)
+    cameras = poses[:, :3, 3]
+    projectors = cameras + poses[:, :3, :3] @ proj.centre
     near, far = tc.focus_limits_mm
-    ok = (depth >= near) & (depth <= far) & (u >= 0) & (u < cam.width) & (v >= 0) & (v < cam.height)
-    xp, yp, depth_p = instrument.project(surf.points, pose, proj)
-    ok &= (depth_p > 0) & (xp >= 0) & (xp < proj.width) & (yp >= 0) & (yp < proj.height)
-    camera_at = pose[:3, 3]
-    projector_at = pose[:3, :3] @ proj.centre + pose[:3, 3]
-    index = np.flatnonzero(ok & surf.expected)
-    p, n = surf.points[index], surf.normals[index]
-    to_cam = camera_at - p
+    # every sample in every sensor frame: q = Rᵀ(p − c), (V, m, 3)
+    q = (surf.points[index][None] - cameras[:, None]) @ poses[:, :3, :3]
+    depth = q[..., 2]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        u = cam.cx + cam.fx * q[..., 0] / depth
+        v = cam.cy + cam.fy * q[..., 1] / depth
+        ok = (depth >= near) & (depth <= far) & (u >= 0) & (u < cam.width) & (v >= 0) \
+            & (v < cam.height)
+        qp = (q - proj.centre) @ proj.rotation
+        xp = proj.cx + proj.fx * qp[..., 0] / qp[..., 2]
+        yp = proj.cy + proj.fy * qp[..., 1] / qp[..., 2]
+        ok &= (qp[..., 2] > 0) & (xp >= 0) & (xp < proj.width) & (yp >= 0) & (yp < proj.height)
+    view, at = np.nonzero(ok & surf.expected[index][None])
+    sample = index[at]
+    p, n = surf.points[sample], surf.normals[sample]
+    to_cam = cameras[view] - p
     to_cam /= np.linalg.norm(to_cam, axis=1, keepdims=True)
-    to_proj = projector_at - p
+    to_proj = projectors[view] - p
     distance = np.linalg.norm(to_proj, axis=1)
     to_proj /= distance[:, None]
     cos2, cos1 = np.cos(np.radians([tc.theta2_deg, tc.theta1_deg]))
@@ -124,22 +145,69 @@ def measurable(surf: Surface, viewpoint: Viewpoint, tc: TaskConstraints,
     white = instrument.projector_light(n, to_proj, to_cam, distance, dataclasses.asdict(material),
                                        tc, sensor)
     # the room's light is the world's and unknown here: judge the projector's light alone
-    bright = (white / 2 >= sensor.min_modulation_dn) & (white < sensor.full_scale_dn)
-    keep = index[facing & bright]
-    seen = np.zeros(len(surf.points), bool)
-    if len(keep):
-        both = (unoccluded(surf.scene, surf.points[keep], np.broadcast_to(camera_at, (len(keep), 3)))
-                & unoccluded(surf.scene, surf.points[keep],
-                              np.broadcast_to(projector_at, (len(keep), 3))))
-        seen[keep[both]] = True
+    keep = facing & (white / 2 >= sensor.min_modulation_dn) & (white < sensor.full_scale_dn)
+    return view[keep], sample[keep], cameras, projectors
+
+
+def measurable_many(surf: Surface, viewpoints, tc: TaskConstraints,
+                    sensor: SensorConfig | None = None, material: PhongMaterial | None = None,
+                    subset: np.ndarray | None = None) -> np.ndarray:
+    """(V, n) bool: samples the planner predicts each of ``viewpoints`` measures.
+
+    With ``subset`` (m,) int, only those samples are judged and the result is (V, m).
+
+    A sample counts when it lies in the camera's image and the projector's field, in focus
+    (depth along the axis within D1..D2), within θ2 of the camera and θ1 of the projector
+    (Eqn 2.3), seen by both (ray tests on M), and lit by the nominal material to a fringe
+    modulation above the sensor's minimum without saturating the camera. The geometry is
+    judged for all views and samples at once; the ray tests go to Open3D in one batch (two
+    rays per pair kept: to the view's camera and to its projector).
+    """
+    sensor = sensor or SensorConfig()
+    material = material or PhongMaterial()
+    index = np.arange(len(surf.points)) if subset is None else np.asarray(subset, int)
+    seen = np.zeros((len(viewpoints), len(index)), bool)
+    if not len(viewpoints) or not len(index):
+        return seen
+    position = np.full(len(surf.points), -1)
+    position[index] = np.arange(len(index))
+    step = max(1, PAIRS_PER_BATCH // len(index))
+    for first in range(0, len(viewpoints), step):  # a batch of views at a time
+        view, sample, cameras, projectors = _in_view(
+            surf, viewpoints[first:first + step], tc, sensor, material, index)
+        if not len(view):
+            continue
+        points = surf.points[sample]
+        both = unoccluded(surf.scene, np.vstack([points, points]),
+                          np.vstack([cameras[view], projectors[view]]))
+        both = both[:len(sample)] & both[len(sample):]
+        seen[first + view[both], position[sample[both]]] = True
     return seen
+
+
+def measurable(surf: Surface, viewpoint: Viewpoint, tc: TaskConstraints,
+               sensor: SensorConfig | None = None, material: PhongMaterial | None = None,
+               subset: np.ndarray | None = None) -> np.ndarray:
+    """(n,) bool: samples the planner predicts this viewpoint measures
+    (:func:`measurable_many` for one view); with ``subset``, the result has its length."""
+    return measurable_many(surf, [viewpoint], tc, sensor, material, subset)[0]
+
+
+def measured_by_any(surf: Surface, viewpoints, tc: TaskConstraints,
+                    sensor: SensorConfig | None = None, material: PhongMaterial | None = None,
+                    batch: int = 64) -> np.ndarray:
+    """(n,) bool: samples some of ``viewpoints`` is predicted to measure, ``batch`` views per
+    ray batch (memory stays at batch x n)."""
+    covered = np.zeros(len(surf.points), bool)
+    for start in range(0, len(viewpoints), batch):  # a few batches of many views each
+        covered |= measurable_many(surf, viewpoints[start:start + batch], tc, sensor,
+                                   material).any(axis=0)
+    return covered
 
 
 def coverage(surf: Surface, viewpoints, tc: TaskConstraints, sensor: SensorConfig | None = None,
              material: PhongMaterial | None = None) -> tuple[np.ndarray, float]:
     """Samples some viewpoint measures, and their share of the expected area (0..1)."""
-    covered = np.zeros(len(surf.points), bool)
-    for viewpoint in viewpoints:  # one vectorised prediction per viewpoint
-        covered |= measurable(surf, viewpoint, tc, sensor, material)
+    covered = measured_by_any(surf, list(viewpoints), tc, sensor, material)
     total = surf.expected_area_mm2
     return covered, float(surf.weight[covered].sum() / total) if total else 0.0

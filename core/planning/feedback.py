@@ -1,16 +1,25 @@
 """g_k (Eqn 2.10, Fig 5): the feedback planner, defect map I ↦ new viewpoints V_k.
 
-Defect points are clustered (Open3D DBSCAN); each cluster gets a small bounding box, the
-mean CAD normal of its region and candidate viewpoints chosen by the defect's cause, each
-tested by the planner's own prediction on M (ray casting), keeping the one predicted to
-measure most of the cluster:
+Defect points are clustered (Open3D DBSCAN); a cluster wider than the field is cut into
+field-sized boxes (the modified bounding box of Fig 5a). Each cluster's candidates are the
+views of the planner's candidate space (:mod:`core.planning.cone`: a cone of directions
+within θ2 of the cluster's mean CAD normal, the projector on each side), at the standoff or,
+for inaccuracy, closer with more shots. Each candidate is scored by the area it is predicted
+to measure anew (camera and projector both seeing it, :func:`measurable_many` in one ray
+batch): the measurable holes it fills, or for inaccuracy the inaccurate area it measures
+again. The best one the arm holds wins; what it will measure is then no longer counted for
+the next cluster (a greedy cover, clusters with most area first). By cause:
 
-- shadow: the straight view turned about its axis (the projector to another side) and
-  tilted away from the occluder;
-- reflection: views tilted until the camera ray leaves the nominal Phong lobe of the
-  projector's mirror direction;
-- inaccuracy: closer, within the focus limits, with more shots, M = ceil((σ/σ_target)²);
-- uncovered: an f0-style view of the cluster's region.
+- shadow and uncovered: the whole cone, so the projector moves to the side the occluder
+  does not shade and the camera tilts over it;
+- reflection: only views whose camera ray leaves the nominal Phong lobe of the projector's
+  mirror direction;
+- inaccuracy: closer, within the focus limits, with more shots, M = ceil((σ/σ_target)²).
+
+The search is exhaustive over a small discrete space (76 views per cluster) rather than a
+continuous optimiser: the score is a sum over samples of ray tests, piecewise constant in
+the pose, so gradients are zero almost everywhere and a scipy optimiser would only sample it
+more slowly.
 """
 
 from __future__ import annotations
@@ -24,15 +33,14 @@ import open3d as o3d
 from core import sensor as instrument
 from core.constraints import TaskConstraints
 from core.evaluator import Evaluation
-from core.planning.coverage import Surface, measurable
-from core.planning.initial import rotate, tilted
+from core.planning.cone import cone_views
+from core.planning.coverage import Surface, measurable, measurable_many
+from core.planning.initial import patch_axes, tiles
 from core.planning.reachable import pick
 from core.reflectance import PhongMaterial, reflect
 from core.sensor import SensorConfig
-from core.viewpoint import Viewpoint, looking_at, sensor_frame
+from core.viewpoint import Viewpoint, sensor_frame
 
-TURNS_DEG = (0.0, 90.0, 180.0, 270.0)
-TILTS_DEG = (0.0, 15.0, 30.0, 45.0)
 SAME_POSITION_MM, SAME_DIRECTION_DEG = 20.0, 5.0
 
 
@@ -72,18 +80,6 @@ def clusters(surf: Surface, samples: np.ndarray, cause: str, eps_mm: float,
     return out
 
 
-def around(base: Viewpoint, target, turns=TURNS_DEG, tilts=TILTS_DEG) -> list[Viewpoint]:
-    """Views of ``target`` from ``base``'s distance: turned about the axis, and tilted."""
-    out = []
-    base = dataclasses.replace(base, position=np.asarray(target) - base.standoff_mm
-                               * base.direction)
-    for turn in turns:
-        turned = dataclasses.replace(base, up=rotate(base.up, base.direction, turn))
-        right = np.cross(turned.direction, turned.up)
-        out += [turned] + tilted(turned, (right, turned.up), [t for t in tilts if t])
-    return out
-
-
 def lobe_half_angle_deg(material: PhongMaterial, sensor: SensorConfig) -> float:
     """Angle between camera ray and mirror direction past which the nominal lobe no longer
     saturates: Ks·(n+2)/2·cosⁿ(α)·projector level < full scale (Eqn 2.11), the rule the
@@ -120,11 +116,27 @@ def repeats(view: Viewpoint, existing: list[Viewpoint]) -> bool:
     return any(view.shots <= o.shots for o in same_pose(view, existing))
 
 
+def split(cluster: Cluster, surf: Surface, tc: TaskConstraints) -> list[Cluster]:
+    """``cluster`` cut into boxes the size of the field about its normal (Fig 5a): itself if
+    it fits one field, else one cluster per non-empty tile (:func:`~core.planning.initial.tiles`)."""
+    axes = patch_axes(cluster.normal, (1.0, 0, 0))
+    span = np.ptp(surf.points[cluster.samples] @ axes[:2].T, axis=0)
+    if (span <= np.asarray(tc.fov_mm)).all() or (span <= np.asarray(tc.fov_mm)[::-1]).all():
+        return [cluster]
+    out = []
+    for tile in tiles(surf, cluster.samples, 0, axes, tc, overlap=0.0):
+        normal = (surf.normals[tile.samples] * surf.weight[tile.samples, None]).sum(axis=0)
+        if np.linalg.norm(normal) > 1e-9:
+            out.append(Cluster(tile.samples, surf.points[tile.samples].mean(axis=0),
+                               normal / np.linalg.norm(normal), cluster.cause))
+    return out
+
+
 def feedback_viewpoints(surf: Surface, evaluation: Evaluation, existing: list[Viewpoint], k: int,
                         tc: TaskConstraints, sensor: SensorConfig, material: PhongMaterial, *,
                         sigma_target_mm: float = 0.1, max_shots: int = 16,
-                        max_new: int = 12, reach_test=None,
-                        require_reach: bool = False, witnesses=()) -> list[Viewpoint]:
+                        max_new: int = 12, reach_test=None, require_reach: bool = False,
+                        witnesses=(), measurable_mask=None) -> list[Viewpoint]:
     """g_k (Eqn 2.10): new viewpoints V_k from Λ's defect maps.
 
     Parameters
@@ -149,9 +161,12 @@ def feedback_viewpoints(surf: Surface, evaluation: Evaluation, existing: list[Vi
         A cluster whose candidates the arm reaches none of gets no view (``loop.require_reach``);
         otherwise the best candidate all the same.
     witnesses : list of Viewpoint
-        Views that made the measurable surface what it is (the loop's set-cover candidates
-        the arm holds): each cluster's candidates include those aimed at its region, so a
-        hole the measurable surface counts always has a view that the search can find.
+        Views that made the measurable surface what it is (the loop's candidates the arm
+        holds): each cluster's candidates include those aimed at its region, so a hole the
+        measurable surface counts always has a view that the search can find.
+    measurable_mask : (n,) bool, optional
+        The samples some admissible view could measure (the loop's measurable surface): the
+        holes a candidate fills count only there. Default: all expected samples.
 
     Returns
     -------
@@ -166,16 +181,20 @@ def feedback_viewpoints(surf: Surface, evaluation: Evaluation, existing: list[Vi
         if cause == "inaccuracy":
             samples.append(np.flatnonzero(evaluation.inaccurate))
         if samples:
-            groups += clusters(surf, np.concatenate(samples), cause, eps)
+            groups += [part for c in clusters(surf, np.concatenate(samples), cause, eps)
+                       for part in split(c, surf, tc)]
     groups.sort(key=lambda c: -float(surf.weight[c.samples].sum()))
     near, far = tc.focus_limits_mm
     lobe = lobe_half_angle_deg(material, sensor)
+    wanted = surf.expected if measurable_mask is None else measurable_mask & surf.expected
+    holes = wanted & ~evaluation.covered  # what a view measuring anew fills
+    inaccurate = evaluation.inaccurate.copy()
+    reach_mm = 0.5 * math.hypot(*tc.fov_mm) * far / tc.standoff_mm  # the field at D2
     new: list[Viewpoint] = []
-    for cluster in groups:  # a handful of clusters, each with a few dozen candidates
+    for cluster in groups:  # a few dozen clusters, each with one batch of candidates
         if len(new) >= max_new:
             break
-        base = looking_at(cluster.centre, -cluster.normal, tc.standoff_mm, up=(1.0, 0, 0),
-                          k=k, cause=cluster.cause)
+        shots, distance = 1, tc.standoff_mm
         if cluster.cause == "inaccuracy":
             sigma = evaluation.sigma_mm[cluster.samples]
             sigma = float(np.median(sigma[np.isfinite(sigma)])) if np.isfinite(sigma).any() \
@@ -183,17 +202,12 @@ def feedback_viewpoints(surf: Surface, evaluation: Evaluation, existing: list[Vi
             distance = near + 0.25 * (tc.standoff_mm - near)  # σ grows about as depth²
             sigma *= (distance / tc.standoff_mm) ** 2
             shots = int(min(max_shots, max(1, math.ceil((sigma / sigma_target_mm) ** 2))))
-            candidates = around(dataclasses.replace(
-                base, position=cluster.centre + distance * cluster.normal, standoff_mm=distance,
-                shots=shots), cluster.centre, tilts=(0.0, 15.0))
-        else:
-            candidates = around(base, cluster.centre)
+        candidates = cone_views(cluster.centre, cluster.normal, tc, distance,
+                                fixture_z=surf.fixture_z, k=k, cause=cluster.cause, shots=shots)
         aimed = [w for w in witnesses
                  if np.linalg.norm(w.target - cluster.centre) < 0.5 * max(tc.fov_mm)]
-        candidates += [dataclasses.replace(w, k=k, cause=cluster.cause, shots=base.shots)
+        candidates += [dataclasses.replace(w, k=k, cause=cluster.cause, shots=shots)
                        for w in aimed]
-        if surf.fixture_z is not None:
-            candidates = [c for c in candidates if c.position[2] >= surf.fixture_z]
         fresh = [c for c in candidates if not repeats(c, existing + new)]
         if not fresh and cluster.cause == "inaccuracy":
             # the poses are taken: ask each for twice the shots it had, up to the cap
@@ -205,10 +219,24 @@ def feedback_viewpoints(surf: Surface, evaluation: Evaluation, existing: list[Vi
             clear = [c for c in candidates if np.median(mirror_angle_deg(
                 surf, cluster.samples, c, tc, sensor)) > lobe]
             candidates = clear or candidates
-        def share(view, samples=cluster.samples):
-            return float(measurable(surf, view, tc, sensor, material, samples).mean())
+        if not candidates:
+            continue
+        goal = inaccurate if cluster.cause == "inaccuracy" else holes
+        region = np.flatnonzero(goal & (np.linalg.norm(surf.points - cluster.centre, axis=1)
+                                        < reach_mm))
+        region = np.union1d(region, cluster.samples[goal[cluster.samples]])
+        if not len(region):
+            continue
+        weight = surf.weight[region]
+        gains = measurable_many(surf, candidates, tc, sensor, material, region) @ weight
 
-        best = pick([(share(c), c) for c in candidates], reach_test, share, require_reach)
+        def gain(view, region=region, weight=weight):
+            return float(measurable(surf, view, tc, sensor, material, region) @ weight)
+
+        best = pick(list(zip(gains, candidates)), reach_test, gain, require_reach)
         if best is not None and not repeats(best, existing + new):
             new.append(dataclasses.replace(best, id=len(existing) + len(new)))
+            seen = region[measurable(surf, best, tc, sensor, material, region)]
+            holes[seen] = False  # filled by this view: no longer counted for the next cluster
+            inaccurate[seen] = False
     return new

@@ -17,14 +17,18 @@ import numpy as np
 from core.constraints import TaskConstraints
 from core.errors import InputError
 from core.part import Part
-from core.planning.coverage import Surface, measurable, resting_faces
-from core.planning.patches import segment
+from core.planning.cone import cone_measurable
+from core.planning.coverage import Surface, measurable_many, sample_graph
+from core.planning.patches import direction_groups
 from core.planning.reachable import pick
 from core.settings import setting
 from core.viewpoint import Viewpoint
 
 MIN_PIXELS_ACROSS = 32
 TILTS_DEG = (20.0, 35.0, 50.0, 65.0)  # tried when a tile's straight view is blocked or unreachable
+ROUNDS = 3  # f0 plans again, up to this often, what the views so far leave unmeasured
+RESIDUAL_SHARE = 0.01  # ... until that is under this share of the expected area
+PRUNE_TOLERANCE = 0.002  # a view must add this share of the expected area to be kept
 
 
 @dataclasses.dataclass(frozen=True)
@@ -117,7 +121,7 @@ def _layers(depth_span, usable):
     return max(1, math.ceil(depth_span / usable - 1e-9))
 
 
-def tiles(surf: Surface, samples, faces, patch: int, axes, tc: TaskConstraints,
+def tiles(surf: Surface, samples, patch: int, axes, tc: TaskConstraints,
           overlap: float) -> list[Tile]:
     """Divide one patch's box evenly into tiles of the field of view and layers of focus.
 
@@ -215,26 +219,29 @@ def best_view(view: Viewpoint, tile: Tile, surf: Surface, tc: TaskConstraints, s
     require_reach : bool
         Drop the tile's view when the arm reaches none (``loop.require_reach``).
     """
+    def shares(views):  # one ray batch for all of them
+        return measurable_many(surf, views, tc, sensor, material, tile.samples).mean(axis=1)
+
     def share(v):
-        return float(measurable(surf, v, tc, sensor, material, tile.samples).mean())
+        return float(shares([v])[0])
 
     straight = share(view)
     if straight >= 0.5 and (reach_test is None or reach_test(view) is view):
         return view
-    scored = [(share(c), c) for c in [view] + tilted(view, (tile.right, tile.front),
-                                                     fixture_z=surf.fixture_z)]
+    options = [view] + tilted(view, (tile.right, tile.front), fixture_z=surf.fixture_z)
+    scored = list(zip(shares(options), options))
     chosen = pick(scored, reach_test, share, require=True)
     if chosen is None and reach_test is not None:
         best_few = [v for _, v in sorted(scored, key=lambda c: -c[0])[:4]]
         more = [a for v in [view] + best_few for a in alternatives(v, tc, surf.fixture_z)]
-        chosen = pick(scored + [(share(c), c) for c in more], reach_test, share, require=True)
+        chosen = pick(scored + list(zip(shares(more), more)), reach_test, share, require=True)
     if chosen is None and not require_reach:
         chosen = pick(scored, None)
     return chosen
 
 
 def prune(viewpoints: list[Viewpoint], matrix: np.ndarray, weights: np.ndarray,
-          tolerance: float = 0.002) -> list[int]:
+          tolerance: float = PRUNE_TOLERANCE) -> list[int]:
     """Indices of the viewpoints kept after dropping those the others make redundant.
 
     Views are visited from the one predicted to measure least; a view goes when what only it
@@ -269,10 +276,51 @@ def check_scale(mesh, tc: TaskConstraints, settings: PlanSettings) -> None:
                          "raise the cap with --set plan.max_viewpoints=N")
 
 
+def _round_tiles(surf: Surface, residual, tc: TaskConstraints, settings: PlanSettings,
+                 first_patch: int, graph=None, min_area_mm2: float = 0.0) -> list[Tile]:
+    """The tiles of one round of f0: the ``residual`` samples ((n,) bool) in patches by
+    normal direction (:func:`~core.planning.patches.direction_groups`; one per direction, or
+    with ``graph``, the samples' adjacency, its connected parts), each patch's box cut into
+    field-sized tiles (:func:`tiles`); patches of under ``min_area_mm2`` are left out."""
+    index = np.flatnonzero(residual)
+    sub = graph[index][:, index] if graph is not None else None
+    cos2 = math.cos(math.radians(tc.theta2_deg))
+    planned: list[Tile] = []
+    for group in direction_groups(surf.normals[index], surf.weight[index],
+                                  settings.patch_angle_deg, sub):
+        samples = index[group]
+        up = (surf.normals[samples] * surf.weight[samples, None]).sum(axis=0)
+        if np.linalg.norm(up) < 1e-9:
+            continue
+        axes = patch_axes(up, settings.front)
+        samples = samples[surf.normals[samples] @ axes[2] >= cos2]  # too oblique: next round
+        if len(samples) == 0 or surf.weight[samples].sum() < min_area_mm2:
+            continue  # nothing left, or too small to be worth a view of its own
+        # the sensor's up along front, or along right (the wrist turned a quarter) where that
+        # takes fewer tiles
+        patch = first_patch + len({t.patch for t in planned})
+        options = [tiles(surf, samples, patch, a, tc, settings.overlap)
+                   for a in (axes, np.array([-axes[1], axes[0], axes[2]]))]
+        planned += min(options, key=len)
+    return planned
+
+
 def initial_viewpoints(surf: Surface, tc: TaskConstraints, settings: PlanSettings | None = None,
                        sensor=None, material=None, reach_test=None,
                        require_reach: bool = False) -> tuple[list[Viewpoint], list[Tile]]:
     """f0 (Eqn 2.9): the initial viewpoint set V0 of the bounding-box method (Fig 4).
+
+    The area samples of M are grouped by normal direction into patches (one per direction
+    within ``plan.patch_angle_deg``, wherever they lie), each patch's box is cut into tiles of
+    the field of view and layers of focus, and each tile gets its viewpoint (straight, or
+    tilted where M blocks it or the arm cannot hold it, :func:`best_view`). What those views
+    are predicted to leave unmeasured but some view of the candidate space could measure
+    (:func:`~core.planning.cone.cone_measurable`: a pocket's walls behind the outer walls of
+    the same direction, faces too oblique for their patch) is planned again, patch by
+    connected patch (over the samples' adjacency), in up to ROUNDS rounds, each on the
+    remaining samples only. So the count of views grows with the area and the number of face
+    directions, not with the triangles: small faces (bores, fillets, threads) share the tiles
+    of their direction, and the same part tessellated finer gets the same patches.
 
     Parameters
     ----------
@@ -293,10 +341,9 @@ def initial_viewpoints(surf: Surface, tc: TaskConstraints, settings: PlanSetting
     Returns
     -------
     viewpoints : list of Viewpoint
-        V0, ``cause="initial"``, ``k=0``, ids from 0; none below the fixture plane; a tile
-        whose straight view M blocks, or the robot cannot reach, gets a tilted one
-        (:func:`best_view`), or none with ``require_reach`` where the arm reaches none; views that add next to nothing to the others are left out
-        (:func:`prune`).
+        V0, ``cause="initial"``, ``k=0``, ids from 0; none below the fixture plane; a round
+        after the first keeps only views that measure something new; views that add next to
+        nothing to the others are left out (:func:`prune`).
     tiles : list of Tile
         The tile of each viewpoint, in the same order.
 
@@ -307,51 +354,51 @@ def initial_viewpoints(surf: Surface, tc: TaskConstraints, settings: PlanSetting
     """
     settings = settings or PlanSettings()
     check_scale(surf.mesh, tc, settings)
-    mesh = surf.mesh
-    cos2 = math.cos(math.radians(tc.theta2_deg))
-    pending = np.flatnonzero(~resting_faces(mesh, surf.fixture_z))
-    planned: list[Tile] = []
+    weights = np.where(surf.expected, surf.weight, 0.0)
+    total = float(weights.sum())
+    residual = surf.expected.copy()  # resting faces' samples are not expected
+    viewpoints, kept, rows = [], [], []
     patches = 0
-    for _ in range(8):  # faces too oblique for their tile go round again as new patches
-        leftover = []
-        for faces in segment(mesh, settings.patch_angle_deg, pending):
-            up = (mesh.face_normals[faces] * mesh.area_faces[faces, None]).sum(axis=0)
-            if np.linalg.norm(up) < 1e-9:
-                continue
-            axes = patch_axes(up, settings.front)
-            steep = mesh.face_normals[faces] @ axes[2] < cos2
-            leftover.append(faces[steep])
-            faces = faces[~steep]
-            if len(faces) == 0:
-                continue
-            samples = np.flatnonzero(np.isin(surf.face, faces))
-            if len(samples) == 0:  # too small to hold a sample: nothing to plan for
-                continue
-            patches += 1
-            # the sensor's up along front, or along right (the wrist turned a quarter) where
-            # that takes fewer tiles
-            options = [tiles(surf, samples, faces, patches - 1, a, tc, settings.overlap)
-                       for a in (axes, np.array([-axes[1], axes[0], axes[2]]))]
-            planned += min(options, key=len)
-            if len(planned) > settings.max_viewpoints:
-                raise InputError(f"f0 needs over plan.max_viewpoints = {settings.max_viewpoints}"
-                                 " viewpoints for this part; enlarge tc.fov_mm or raise the cap")
-        pending = np.concatenate(leftover) if leftover else np.array([], int)
-        if len(pending) == 0:
+    for round_ in range(ROUNDS):  # each round plans what the views so far leave unmeasured
+        # first by direction over the whole part; then what is left, patch by connected patch
+        if round_ == 1:
+            graph = sample_graph(surf, 2.0 * surf.spacing_mm)
+        planned = _round_tiles(surf, residual, tc, settings, patches,
+                               graph if round_ else None,
+                               PRUNE_TOLERANCE * total if round_ else 0.0)
+        patches += len({t.patch for t in planned})
+        if len(viewpoints) + len(planned) > settings.max_viewpoints:
+            raise InputError(f"f0 needs over plan.max_viewpoints = {settings.max_viewpoints}"
+                             " viewpoints for this part; enlarge tc.fov_mm or raise the cap")
+        views, held = [], []
+        for tile in planned:  # one small prediction per tile
+            view = tile_viewpoint(tile, tc, id=len(viewpoints) + len(views), k=0,
+                                  cause="initial")
+            if surf.fixture_z is not None and view.position[2] < surf.fixture_z:
+                continue  # the table is in the way: no viewpoint from below it
+            view = best_view(view, tile, surf, tc, sensor, material, reach_test,
+                             require_reach)
+            if view is not None:
+                views.append(view)
+                held.append(tile)
+        matrix = measurable_many(surf, views, tc, sensor, material)
+        if round_:  # later rounds: only views that measure what is still unmeasured
+            new = (matrix & residual) @ weights >= PRUNE_TOLERANCE * total
+            views = [v for v, n in zip(views, new) if n]
+            held = [t for t, n in zip(held, new) if n]
+            matrix = matrix[new]
+        viewpoints += views
+        kept += held
+        rows.append(matrix)
+        residual &= ~matrix.any(axis=0)
+        if round_ == 0:  # plan again only for what some view of the candidate space sees
+            residual[residual] = cone_measurable(surf, np.flatnonzero(residual), tc, sensor,
+                                                 material)
+        if float(weights[residual].sum()) < RESIDUAL_SHARE * total:
             break
-    viewpoints, kept = [], []
-    for tile in planned:
-        view = tile_viewpoint(tile, tc, id=len(viewpoints), k=0, cause="initial")
-        if surf.fixture_z is not None and view.position[2] < surf.fixture_z:
-            continue  # the table is in the way: no viewpoint from below it
-        view = best_view(view, tile, surf, tc, sensor, material, reach_test, require_reach)
-        if view is not None:
-            viewpoints.append(view)
-            kept.append(tile)
     # tiles of neighbouring patches overlap in what they see: drop the views others make
     # redundant, then number the rest
-    matrix = np.array([measurable(surf, v, tc, sensor, material) for v in viewpoints])
-    chosen = prune(viewpoints, matrix, np.where(surf.expected, surf.weight, 0.0)) if len(
-        viewpoints) else []
+    matrix = np.vstack(rows) if rows else np.zeros((0, len(surf.points)), bool)
+    chosen = prune(viewpoints, matrix, weights) if len(viewpoints) else []
     return ([dataclasses.replace(viewpoints[i], id=n) for n, i in enumerate(chosen)],
             [kept[i] for i in chosen])

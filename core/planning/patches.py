@@ -2,36 +2,116 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import scipy.sparse
 import scipy.sparse.csgraph
 
 
+def ring_directions(angle_deg: float, azimuth_deg: float = 0.0) -> np.ndarray:
+    """(k, 3) float: unit directions in rings of latitude about +z, such that every direction
+    of the sphere lies within ``angle_deg`` of one; the rings' first directions at azimuth
+    ``azimuth_deg``.
+
+    Rings every Δ of polar angle, each with the fewest directions its circumference needs;
+    Δ and the spacing shrink until the cover holds (checked on a fine Fibonacci lattice).
+
+    >>> len(ring_directions(35.0))
+    19
+    """
+    lattice = _fibonacci(4000)
+    for shrink in np.linspace(0.95, 0.5, 10):  # the first that covers (usually the first few)
+        step = 2 * angle_deg * shrink
+        rings = max(1, math.ceil(180.0 / step))
+        out = []
+        for polar in np.radians(np.linspace(0.0, 180.0, rings + 1)):
+            count = max(1, math.ceil(360.0 * math.sin(polar) / step - 1e-9))
+            phi = np.radians(azimuth_deg) + np.arange(count) * 2 * math.pi / count
+            out.append(np.column_stack([np.sin(polar) * np.cos(phi), np.sin(polar) * np.sin(phi),
+                                        np.full(count, math.cos(polar))]))
+        out = np.vstack(out)
+        if (lattice @ out.T).max(axis=1).min() >= math.cos(math.radians(angle_deg)):
+            return out
+    raise AssertionError("ring directions did not cover the sphere")  # 0.5 always covers
+
+
+def _fibonacci(count: int) -> np.ndarray:
+    """(count, 3) float: unit directions spread evenly over the sphere."""
+    i = np.arange(count) + 0.5
+    z = 1 - 2 * i / count
+    phi = np.pi * (1 + 5 ** 0.5) * i
+    r = np.sqrt(1 - z ** 2)
+    return np.column_stack([r * np.cos(phi), r * np.sin(phi), z])
+
+
+def main_azimuth_deg(normals, weights) -> float:
+    """The azimuth (deg) of the largest-area wall direction: the area of the faces within 45°
+    of horizontal, binned by azimuth in 1° bins and smoothed over ±3°."""
+    normals = np.asarray(normals, float)
+    wall = np.abs(normals[:, 2]) < math.sqrt(0.5)
+    if not wall.any():
+        return 0.0
+    azimuth = np.degrees(np.arctan2(normals[wall, 1], normals[wall, 0])) % 360.0
+    area = np.bincount(azimuth.astype(int) % 360, np.asarray(weights, float)[wall], 360)
+    smooth = sum(np.roll(area, shift) for shift in range(-3, 4))
+    return float(np.argmax(smooth)) + 0.5
+
+
 def normal_seeds(normals, weights, angle_deg: float) -> np.ndarray:
     """(k, 3) float: unit directions such that every normal lies within ``angle_deg`` of one.
 
-    Greedy farthest-point cover of the normal sphere: the first seed is the area-weighted mean
-    normal's nearest face normal; each next seed is the normal farthest from all seeds so far,
-    until none is farther than the angle. k is small (a box gives 6; a gently curved panel 1).
+    A fixed cover of the sphere in rings about the cell's up (:func:`ring_directions`),
+    turned so that one seed faces the part's largest wall direction
+    (:func:`main_azimuth_deg`), keeping the seeds some normal is nearest to. Fixed rather
+    than fitted to the normals, the seeds of a curved face do not change when it is
+    tessellated finer; k is small (a box gives 6, a gently curved panel 1).
     """
     normals = np.asarray(normals, float)
-    cos_limit = np.cos(np.radians(angle_deg))
-    mean = (normals * np.asarray(weights)[:, None]).sum(axis=0)
-    start = int(np.argmax(normals @ mean)) if np.linalg.norm(mean) > 1e-9 else 0
-    seeds = [normals[start]]
-    best = normals @ seeds[0]
-    while best.min() < cos_limit:  # one pass per seed; each pass vectorised over faces
-        seeds.append(normals[int(np.argmin(best))])
-        best = np.maximum(best, normals @ seeds[-1])
-    return np.array(seeds)
+    seeds = ring_directions(angle_deg, main_azimuth_deg(normals, weights))
+    used = np.unique(np.argmax(normals @ seeds.T, axis=1))
+    return seeds[used]
 
 
-def segment(mesh, angle_deg: float = 25.0, faces=None) -> list[np.ndarray]:
-    """Split triangles into patches: connected over shared edges, normals near one direction.
+def direction_groups(normals, weights, angle_deg: float, graph=None) -> list[np.ndarray]:
+    """Items (faces or samples) grouped by direction: each goes to its nearest seed
+    (:func:`normal_seeds`), so every normal of a group lies within ``angle_deg`` of its seed;
+    with ``graph`` ((m, m) sparse adjacency of the items), each group split into its
+    connected parts.
 
-    Each face goes to its nearest seed direction (:func:`normal_seeds`); a patch is a
-    connected group of faces with the same seed, so every normal in a patch lies within
-    ``angle_deg`` of that seed (and within 2·angle_deg of any other normal of the patch).
+    Parameters
+    ----------
+    normals : (m, 3) float
+    weights : (m,) float
+        Area of each item (mm²).
+    angle_deg : float
+    graph : scipy.sparse matrix, optional
+
+    Returns
+    -------
+    list of (p,) int
+        Item indices of each group, largest area first.
+    """
+    normals, weights = np.asarray(normals, float), np.asarray(weights, float)
+    if len(normals) == 0:
+        return []
+    seeds = normal_seeds(normals, weights, angle_deg)
+    label = np.argmax(normals @ seeds.T, axis=1)
+    if graph is not None:  # the same seed and connected
+        graph = scipy.sparse.coo_matrix(graph)
+        same = label[graph.row] == label[graph.col]
+        graph = scipy.sparse.coo_matrix((np.ones(same.sum()), (graph.row[same], graph.col[same])),
+                                        shape=(len(label),) * 2)
+        _, label = scipy.sparse.csgraph.connected_components(graph, directed=False)
+    order = np.argsort(label, kind="stable")
+    groups = np.split(order, np.flatnonzero(np.diff(label[order])) + 1)
+    groups.sort(key=lambda g: -weights[g].sum())
+    return groups
+
+
+def segment(mesh, angle_deg: float = 25.0, faces=None, connected: bool = True) -> list[np.ndarray]:
+    """Split triangles into patches: normals near one direction, connected over shared edges
+    (:func:`direction_groups` of the faces, with the face adjacency).
 
     Parameters
     ----------
@@ -40,6 +120,8 @@ def segment(mesh, angle_deg: float = 25.0, faces=None) -> list[np.ndarray]:
         The normal-cone half angle of a patch (deg).
     faces : (m,) int, optional
         Restrict to these faces (default: all).
+    connected : bool
+        Split each direction's faces into connected groups (default) or keep them as one.
 
     Returns
     -------
@@ -49,19 +131,12 @@ def segment(mesh, angle_deg: float = 25.0, faces=None) -> list[np.ndarray]:
     faces = np.arange(len(mesh.faces)) if faces is None else np.asarray(faces)
     if len(faces) == 0:
         return []
-    normals, area = mesh.face_normals[faces], mesh.area_faces[faces]
-    seeds = normal_seeds(normals, area, angle_deg)
-    label = np.argmax(normals @ seeds.T, axis=1)
-    # adjacency restricted to the chosen faces with the same seed
-    local = np.full(len(mesh.faces), -1)
-    local[faces] = np.arange(len(faces))
-    pairs = local[mesh.face_adjacency]
-    keep = (pairs >= 0).all(axis=1)
-    pairs = pairs[keep]
-    pairs = pairs[label[pairs[:, 0]] == label[pairs[:, 1]]]
-    graph = scipy.sparse.coo_matrix((np.ones(len(pairs)), pairs.T), shape=(len(faces),) * 2)
-    _, component = scipy.sparse.csgraph.connected_components(graph, directed=False)
-    order = np.argsort(component, kind="stable")
-    groups = np.split(order, np.flatnonzero(np.diff(component[order])) + 1)
-    groups.sort(key=lambda g: -area[g].sum())
+    graph = None
+    if connected:  # adjacency restricted to the chosen faces
+        local = np.full(len(mesh.faces), -1)
+        local[faces] = np.arange(len(faces))
+        pairs = local[mesh.face_adjacency]
+        pairs = pairs[(pairs >= 0).all(axis=1)]
+        graph = scipy.sparse.coo_matrix((np.ones(len(pairs)), pairs.T), shape=(len(faces),) * 2)
+    groups = direction_groups(mesh.face_normals[faces], mesh.area_faces[faces], angle_deg, graph)
     return [faces[g] for g in groups]
