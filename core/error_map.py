@@ -135,6 +135,19 @@ def rms_vs_truth(emap: ErrorMap, world, placement) -> float:
     return float(np.sqrt(np.mean((emap.distance_mm - world.deviation_at(local)) ** 2)))
 
 
+def fused_rms_vs_truth(surf, evaluation, world, placement) -> float:
+    """RMS (mm), area-weighted over the covered expected samples, of Λ's fused surface (each
+    sample's height along its normal) against the simulated ``world``'s deviation there: how
+    right the fused surface is, for Table 1 beside the modelled and the measured σ. Reads
+    the truth, so only records, reports and tests call it, never the planner."""
+    use = evaluation.covered & surf.expected
+    if not use.any():
+        return float("nan")
+    local = trimesh.transform_points(surf.points[use], np.linalg.inv(placement))
+    error = evaluation.height_mm[use] - world.deviation_at(local)
+    return float(np.sqrt((surf.weight[use] * error ** 2).sum() / surf.weight[use].sum()))
+
+
 def scene_of(mesh: trimesh.Trimesh) -> o3d.t.geometry.RaycastingScene:
     scene = o3d.t.geometry.RaycastingScene()
     scene.add_triangles(o3d.core.Tensor(mesh.vertices.astype(np.float32)),

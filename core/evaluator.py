@@ -91,6 +91,8 @@ class Evaluation:
     points : int
         Points in Pc.
     measurable_area_mm2, hole_area_mm2, covered_area_mm2 : float
+    measured_sigma_mm : float
+        The measured σ: the points' spread about the fused surface (:func:`measured_spread`).
     """
 
     covered: np.ndarray
@@ -108,6 +110,7 @@ class Evaluation:
     measurable_area_mm2: float
     hole_area_mm2: float
     covered_area_mm2: float
+    measured_sigma_mm: float = float("nan")
 
     def defect_counts(self) -> dict[str, int]:
         """Holes per defect class, and the inaccurate region as one entry."""
@@ -119,17 +122,18 @@ class Evaluation:
 
 
 def contribution(surf: Surface, scan: Scan, radius_mm: float, tree=None) -> np.ndarray:
-    """(3, n) float: one scan's share of the fused surface per sample.
+    """(6, n) float: one scan's share of the fused surface per sample.
 
     Rows: Σ over the scan's points in the cell of 1/σ² divided by their count (the scan's
-    mean inverse variance there), Σ 1/σ², and Σ offset/σ² (offset along the sample's normal).
+    mean inverse variance there), Σ 1/σ², Σ offset/σ² (offset along the sample's normal);
+    then the count of points, Σ offset and Σ offset² (unweighted, for the measured spread).
     Each point goes to its nearest surface sample if that lies within ``radius_mm``, on the
     same face: its offset along the sample's normal under ``OFFSET_MM`` and its own normal
     (the sensor's estimate, where it has one) within 45° of the sample's. Points just across
     an edge are so kept from bending the fused surface of the face next to it.
     """
     n = len(surf.points)
-    out = np.zeros((3, n))
+    out = np.zeros((6, n))
     if len(scan.points) == 0:
         return out
     tree = tree or scipy.spatial.cKDTree(surf.points)
@@ -145,29 +149,50 @@ def contribution(surf: Surface, scan: Scan, radius_mm: float, tree=None) -> np.n
     out[1] = np.bincount(cell, w, minlength=n)
     out[0] = out[1] / np.maximum(count, 1)
     out[2] = np.bincount(cell, w * offset, minlength=n)
+    out[3] = count
+    out[4] = np.bincount(cell, offset, minlength=n)
+    out[5] = np.bincount(cell, offset ** 2, minlength=n)
     return out
 
 
 def fuse(surf: Surface, scans: list[Scan], radius_mm: float, cache: dict | None = None):
-    """Per sample: covered, fused σ and σ-weighted height of the points of all scans.
+    """Per sample: covered, fused σ and σ-weighted height of the points of all scans, and the
+    sums of the measured spread (count, Σ offset, Σ offset²; rows of (3, n)).
 
     A scan's :func:`contribution` is kept in ``cache`` (by the scan's identity), so each scan
     is matched to the samples once however many iterations follow.
     """
     cache = {} if cache is None else cache
     tree = None
-    total = np.zeros((3, len(surf.points)))
+    total = np.zeros((6, len(surf.points)))
     for scan in scans:  # one vectorised pass per scan not seen before
         if id(scan) not in cache:
             tree = tree or scipy.spatial.cKDTree(surf.points)
             cache[id(scan)] = (scan, contribution(surf, scan, radius_mm, tree))
         total += cache[id(scan)][1]
-    inv_var, weight_sum, height_sum = total
+    inv_var, weight_sum, height_sum = total[:3]
     covered = inv_var > 0
     with np.errstate(divide="ignore", invalid="ignore"):
         sigma = np.where(covered, 1.0 / np.sqrt(inv_var), np.inf)
         height = np.where(covered, height_sum / weight_sum, np.nan)
-    return covered, sigma, height
+    return covered, sigma, height, total[3:]
+
+
+def measured_spread(surf: Surface, height, sums) -> float:
+    """The measured σ (mm): the spread of the points along the normal about the fused
+    surface, pooled over the expected samples with two points or more,
+    sqrt(Σ_s Σ_i (x_i − h_s)² / Σ_s (n_s − 1)); the paper's "standard deviation of points
+    all over the point cloud", where Table 1's σ is the model's. NaN with too few points.
+
+    It holds the noise the data show, and the disagreement of overlapping scans (the robot's
+    pose error between views), which the model's σ does not."""
+    count, total, squares = sums
+    use = surf.expected & (count >= 2)
+    if not use.any():
+        return float("nan")
+    h = height[use]
+    residual = squares[use] - 2 * h * total[use] + count[use] * h ** 2
+    return float(np.sqrt(max(residual.sum(), 0.0) / (count[use] - 1).sum()))
 
 
 def hole_causes(surf: Surface, samples: np.ndarray, scans: list[Scan], tc: TaskConstraints,
@@ -233,7 +258,7 @@ def evaluate(surf: Surface, measurable: np.ndarray, scans: list[Scan], tc: TaskC
     spacing = float(np.sqrt(surf.mesh.area / len(surf.points)))
     radius = radius_mm or 1.5 * spacing
     graph = graph if graph is not None else sample_graph(surf, 2.0 * spacing)
-    covered, sigma, height = fuse(surf, scans, radius, cache)
+    covered, sigma, height, sums = fuse(surf, scans, radius, cache)
     wanted = measurable & surf.expected
     missing = wanted & ~covered
 
@@ -290,7 +315,8 @@ def evaluate(surf: Surface, measurable: np.ndarray, scans: list[Scan], tc: TaskC
     return Evaluation(covered, sigma, height, change, holes, inaccurate, defect_points, u, v,
                       float(abs(complex(w * u, v))), table_sigma,
                       int(sum(len(s.points) for s in scans)), measurable_area, hole_area,
-                      float(covered_area.sum()))
+                      float(covered_area.sum()),
+                      measured_sigma_mm=measured_spread(surf, height, sums))
 
 
 def point_cloud(scans: list[Scan], voxel_mm: float | None = None) -> o3d.geometry.PointCloud:

@@ -88,8 +88,9 @@ def write_viewpoints(path: str | Path, viewpoints) -> None:
     Path(path).write_text("\n".join(rows) + "\n")
 
 
-TABLE1_COLUMNS = ("k", "sigma_mm", "time_s", "points", "Q", "u", "v_mm", "viewpoints",
-                  "new_viewpoints", "coverage", "unreachable_share", "require_reach")
+TABLE1_COLUMNS = ("k", "sigma_mm", "measured_sigma_mm", "truth_rms_mm", "time_s", "points", "Q",
+                  "u", "v_mm", "viewpoints", "new_viewpoints", "coverage", "unreachable_share",
+                  "require_reach")
 
 
 def write_table1(path: str | Path, records) -> None:
@@ -98,7 +99,8 @@ def write_table1(path: str | Path, records) -> None:
     for r in records:
         row = r.as_dict()
         rows.append(",".join(f"{row[c]:.6g}" if isinstance(row[c], float) else
-                             str(row[c]).lower() if isinstance(row[c], bool) else str(row[c])
+                             str(row[c]).lower() if isinstance(row[c], bool) else
+                             "" if row[c] is None else str(row[c])  # no truth known
                              for c in TABLE1_COLUMNS))
     Path(path).write_text("\n".join(rows) + "\n")
 

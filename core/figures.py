@@ -281,13 +281,18 @@ def histogram_figure(histogram: dict, tolerance_mm: float) -> go.Figure:
 
 
 def convergence_figure(records, q_tol: float) -> go.Figure:
-    """Q, u_k, v_k and σ over the iterations k, with the tolerance of the switch K (Fig 11)."""
+    """Q, u_k, v_k and the three σ (model, measured, against the truth where known) over the
+    iterations k, with the tolerance of the switch K (Fig 11)."""
     k = [r.k for r in records]
     fig = go.Figure()
-    for name, values, dash in (("Q", [r.q for r in records], "solid"),
-                               ("σ (mm)", [r.sigma_mm for r in records], "dot"),
-                               ("v_k (mm)", [r.v_mm for r in records], "dash"),
-                               ("u_k", [r.u for r in records], "dashdot")):
+    lines = [("Q", [r.q for r in records], "solid"),
+             ("σ model (mm)", [r.sigma_mm for r in records], "dot"),
+             ("σ measured (mm)", [r.measured_sigma_mm for r in records], "longdash"),
+             ("v_k (mm)", [r.v_mm for r in records], "dash"),
+             ("u_k", [r.u for r in records], "dashdot")]
+    if records and records[0].truth_rms_mm is not None:
+        lines.insert(3, ("RMS vs truth (mm)", [r.truth_rms_mm for r in records], "longdashdot"))
+    for name, values, dash in lines:
         fig.add_trace(go.Scatter(x=k, y=values, mode="lines+markers", name=name,
                                  line={"dash": dash}))
     fig.add_hline(y=q_tol, line={"color": "grey", "dash": "dot"},

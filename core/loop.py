@@ -14,6 +14,7 @@ import time
 import numpy as np
 
 from core import settings as registry
+from core.error_map import fused_rms_vs_truth
 from core.errors import InputError
 from core.evaluator import evaluate
 from core.planning.cone import ROLLS_DEG, cone_measurable, cone_views
@@ -68,7 +69,12 @@ class LoopSettings:
 
 @dataclasses.dataclass(frozen=True)
 class IterationRecord:
-    """One row of the paper's Table 1, with what Λ and g_k did (DESIGN.md report schema)."""
+    """One row of the paper's Table 1, with what Λ and g_k did (DESIGN.md report schema).
+
+    Three σ, named for what they are: ``sigma_mm`` the model's (the fused σ the sensor model
+    predicts), ``measured_sigma_mm`` the points' measured spread about the fused surface,
+    ``truth_rms_mm`` the fused surface against the simulated truth (None without a world).
+    """
 
     k: int
     viewpoints: int
@@ -86,12 +92,17 @@ class IterationRecord:
     unreachable_mm2: float = 0.0
     unreachable_share: float = 0.0
     require_reach: bool = True
+    measured_sigma_mm: float = float("nan")
+    truth_rms_mm: float | None = None
 
     def as_dict(self) -> dict:
         out = dataclasses.asdict(self)
         for key in ("hole_area_mm2", "u", "v_mm", "q", "sigma_mm", "time_s", "coverage",
                     "unreachable_mm2", "unreachable_share"):
             out[key] = round(out[key], 6)
+        for key in ("measured_sigma_mm", "truth_rms_mm"):  # None: unknown (valid JSON)
+            value = out[key]
+            out[key] = round(value, 6) if value is not None and math.isfinite(value) else None
         out["Q"] = out.pop("q")  # the paper's symbol, as report.json names it
         out["timing_s"] = {k: round(v, 4) for k, v in self.timing_s.items()}
         return out
@@ -131,6 +142,7 @@ class FeedbackLoop:
         start = time.perf_counter()
         # the world, for Γ only; everything else below is the planner's own knowledge
         self._world = build_world_scene(part, world, world_settings, self.material)
+        self._truth = world  # for Table 1's truth column only: f0, Λ and g_k never read it
         self.surf = surface(part, self.plan.fixture_z(part), self.plan.coverage_spacing_mm, seed)
         self.require_reach = self.settings.require_reach
         table_z = part.cell["table_z_mm"] if part.cell else None
@@ -314,7 +326,10 @@ class FeedbackLoop:
             timing_s={"gamma": t1 - t0, "lambda": t2 - t1, "g": t3 - t2,
                       "robot": self.reach_test.time_s - robot_s},
             unreachable_mm2=float(self.surf.weight[self.unreachable].sum()),
-            unreachable_share=self._share(self.unreachable), require_reach=self.require_reach)
+            unreachable_share=self._share(self.unreachable), require_reach=self.require_reach,
+            measured_sigma_mm=ev.measured_sigma_mm,
+            truth_rms_mm=None if self._truth is None else fused_rms_vs_truth(
+                self.surf, ev, self._truth, self.part.placement))
         self.records.append(record)
         return record
 

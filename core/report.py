@@ -52,7 +52,8 @@ def plan_report(part, world, values: dict | None = None, seed: int = 0, out=None
     say(f"  V0: {len(loop.viewpoints)} viewpoints; measurable {loop.measurable_coverage:.3f}")
     loop.run(lambda r: say(
         f"  k={r.k}: {r.new_viewpoints} new, {r.viewpoints} in V, {r.points:,} points, "
-        f"u={r.u:.4f} v={r.v_mm:.4f} mm Q={r.q:.4f} σ={r.sigma_mm:.4f} mm, "
+        f"u={r.u:.4f} v={r.v_mm:.4f} mm Q={r.q:.4f} σ={r.sigma_mm:.4f} mm "
+        f"(measured {r.measured_sigma_mm:.4f} mm), "
         f"coverage {r.coverage:.3f}, {r.time_s:.1f} s"))
     return loop_report(loop, world, out, say)
 

@@ -97,7 +97,14 @@ metrics = st.columns(6)
 metrics[0].metric("Viewpoints", len(views))
 metrics[1].metric("Q", f"{record.q:.4f}" if record else "–",
                   help=f"|w·u_k + j·v_k|; the switch K closes below {loop.settings.q_tol:g}")
-metrics[2].metric("σ (mm)", f"{record.sigma_mm:.4f}" if record else "–")
+metrics[2].metric("σ (mm)", f"{record.sigma_mm:.4f}" if record else "–",
+                  f"measured {record.measured_sigma_mm:.4f}" if record else None,
+                  delta_color="off", delta_arrow="off",
+                  help="the model's σ of the fused surface; below it, the points' measured "
+                       "spread about the fused surface"
+                       + ("" if record is None or record.truth_rms_mm is None else
+                          f"; against the simulated truth the fused surface is off by "
+                          f"{record.truth_rms_mm:.4f} mm RMS"))
 metrics[3].metric("Coverage", f"{record.coverage:.3f}" if record else "–",
                   help=f"measurable: {loop.measurable_coverage:.3f} of the CAD area")
 reaches = [loop.reach(v) for v in views]

@@ -174,7 +174,10 @@ def test_plan_writes_report_table1_and_viewpoints_and_repeats_with_a_seed(tmp_pa
     for name in ("error_map.ply", "error_map.png", "error_map.csv"):
         assert (tmp_path / "0" / name).stat().st_size > 1000
     table = (tmp_path / "0" / "table1.csv").read_text().splitlines()
-    assert table[0].startswith("k,sigma_mm,time_s,points,Q")
+    assert table[0].startswith("k,sigma_mm,measured_sigma_mm,truth_rms_mm,time_s,points,Q")
+    last = dict(zip(table[0].split(","), table[-1].split(",")))  # the pillar has a truth
+    assert 0 < float(last["sigma_mm"]) < 1.0 and 0 < float(last["measured_sigma_mm"]) < 1.0
+    assert 0 < float(last["truth_rms_mm"]) < 1.0
     assert len(table) == len(report["iterations"]) + 1
     rows = len((tmp_path / "0" / "viewpoints.csv").read_text().splitlines()) - 1
     assert rows == len(report["viewpoints"])

@@ -141,3 +141,19 @@ def test_the_error_map_at_defaults_matches_the_true_deviation_within_sensor_sigm
     if name == "pillar":  # the proud left side stands out; the right side does not
         assert emap.distance_mm[local[:, 0] < -250].mean() > 0.3
         assert abs(emap.distance_mm[local[:, 0] > 0].mean()) < 0.05
+
+
+def test_table1_carries_the_models_sigma_the_measured_spread_and_the_truth(runs):
+    for name, loop in runs.items():
+        first, last = loop.records[0], loop.records[-1]
+        # the points' spread about the fused surface is the noise the points carry: the RMS
+        # of their own σ within 30 % (the model and the data agree on one point)
+        point_sigma = np.sqrt(np.mean(np.concatenate([s.sigma_mm for s in loop.scans]) ** 2))
+        assert 0.7 * point_sigma < last.measured_sigma_mm < 1.3 * point_sigma, name
+        # the model's σ of the fused surface falls as scans are added; the spread does not
+        assert last.sigma_mm < first.sigma_mm, name
+        assert abs(last.measured_sigma_mm - first.measured_sigma_mm) < 0.3 * point_sigma, name
+        # the truth is known for the samples: the fused surface's error, finite and small
+        assert 0 < last.truth_rms_mm < last.measured_sigma_mm, name
+        row = last.as_dict()
+        assert {"sigma_mm", "measured_sigma_mm", "truth_rms_mm"} <= set(row)
