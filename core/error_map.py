@@ -74,6 +74,8 @@ class ErrorMap:
         The closest point of M (mm).
     tolerance_mm : float
         ± limit of the Go/No-Go check.
+    sigma_mm : (m,) float or None
+        Each point's σ where the points were thinned with theirs (:func:`inspect`), else None.
     """
 
     points: np.ndarray
@@ -81,6 +83,7 @@ class ErrorMap:
     face: np.ndarray
     foot: np.ndarray
     tolerance_mm: float
+    sigma_mm: np.ndarray | None = None
 
     def summary(self) -> dict:
         """Statistics of the report's ``error_map`` block (mm)."""
@@ -205,14 +208,42 @@ def curvature_deg(mesh: trimesh.Trimesh, crease_deg: float = 45.0) -> np.ndarray
     return out
 
 
-def thin(points, foot, face, mesh: trimesh.Trimesh, flat_voxel_mm: float = 1.0) -> np.ndarray:
-    """Adaptive density reduction (the paper's note on Eqn 2.13): points averaged per voxel.
+def voxel_mean(points, keys, sigma=None):
+    """Points (n, 3) combined per voxel ``keys`` (n, 3) int: weighted by 1/σ² when ``sigma``
+    (n,) mm is given (as Λ fuses), else plainly averaged.
+
+    Returns
+    -------
+    points : (m, 3) float
+        One point per occupied voxel.
+    sigma : (m,) float or None
+        Its σ, (Σ 1/σ²)^-1/2 over the voxel's points (mm); None without ``sigma``.
+
+    Examples
+    --------
+    >>> p, s = voxel_mean([[0, 0, 0.0], [0, 0, 0.3]], [[0, 0, 0], [0, 0, 0]], [0.01, 0.1])
+    >>> p.round(4).tolist(), s.round(4).tolist()
+    ([[0.0, 0.0, 0.003]], [0.01])
+    """
+    points = np.asarray(points, float)
+    _, inverse = np.unique(np.asarray(keys), axis=0, return_inverse=True)
+    inverse = inverse.ravel()
+    w = np.ones(len(points)) if sigma is None else 1.0 / np.asarray(sigma, float) ** 2
+    total = np.bincount(inverse, w)
+    mean = np.column_stack([np.bincount(inverse, w * points[:, a]) / total for a in range(3)])
+    return mean, (None if sigma is None else 1.0 / np.sqrt(total))
+
+
+def thin(points, foot, face, mesh: trimesh.Trimesh, flat_voxel_mm: float = 1.0, sigma=None):
+    """Adaptive density reduction (the paper's note on Eqn 2.13): points combined per voxel.
 
     The voxel is ``flat_voxel_mm`` on flat CAD triangles and shrinks to half of it where the
     surface bends (the triangle's angle to its neighbours rising to 30°), so curved regions
     keep up to four times the points per area. Points are binned by their closest point on M
     (``foot``), so a voxel boundary never cuts a surface along its noise, and the points of a
-    voxel are averaged, which averages their noise too.
+    voxel are combined, which averages their noise too: weighted by 1/σ² when ``sigma`` is
+    given (:func:`voxel_mean`, as Λ fuses), so a dark-paint or grazing scan does not count as
+    much as a good one where they overlap.
 
     Parameters
     ----------
@@ -220,15 +251,19 @@ def thin(points, foot, face, mesh: trimesh.Trimesh, flat_voxel_mm: float = 1.0) 
         Measured points and their closest points on M (mm).
     face : (n,) int
         The closest triangle of M of each point.
+    sigma : (n,) float, optional
+        Each point's σ (mm).
 
     Returns
     -------
-    (m, 3) float
-        One averaged point per occupied voxel.
+    points : (m, 3) float
+        One combined point per occupied voxel.
+    sigma : (m,) float or None
+        Its σ (mm), the voxel's points combined; None without ``sigma``.
     """
     bend = np.clip(curvature_deg(mesh)[face] / 30.0, 0.0, 1.0)
     level = np.round(bend * 3).astype(int)  # four classes of bending, one grid each
-    out = []
+    out, out_sigma = [], []
     for cls in range(4):  # four grids, each vectorised over its points
         index = np.flatnonzero(level == cls)
         if len(index) == 0:
@@ -236,16 +271,21 @@ def thin(points, foot, face, mesh: trimesh.Trimesh, flat_voxel_mm: float = 1.0) 
         size = flat_voxel_mm * (1.0 - cls / 6)
         # offset off round numbers, where CAD faces tend to lie
         voxel = np.floor(foot[index] / size + 0.3719).astype(np.int64)
-        _, inverse, count = np.unique(voxel, axis=0, return_inverse=True, return_counts=True)
-        inverse = inverse.ravel()
-        out.append(np.column_stack([np.bincount(inverse, points[index, a]) / count
-                                    for a in range(3)]))
-    return np.vstack(out) if out else np.zeros((0, 3))
+        mean, combined = voxel_mean(points[index], voxel,
+                                    None if sigma is None else np.asarray(sigma)[index])
+        out.append(mean)
+        out_sigma.append(combined)
+    if not out:
+        return np.zeros((0, 3)), (None if sigma is None else np.zeros(0))
+    return np.vstack(out), (None if sigma is None else np.concatenate(out_sigma))
 
 
 def inspect(mesh: trimesh.Trimesh, cloud, settings: MapSettings | None = None,
-            placement=None):
+            placement=None, sigma=None):
     """E = Δ(M, Pc) (Eqn 2.17's output): register Pc onto M, thin it, and map its deviation.
+
+    With ``sigma``, the points' σ (n,) mm, both thinning steps combine points by 1/σ² as Λ
+    fuses, and the map keeps each thinned point's σ (``ErrorMap.sigma_mm``).
 
     Parameters
     ----------
@@ -273,8 +313,11 @@ def inspect(mesh: trimesh.Trimesh, cloud, settings: MapSettings | None = None,
     if len(cloud) == 0:
         raise InputError("nothing was measured, so there is no error map; check the viewpoints "
                          "(are they pointed at the part?) and the sensor settings")
-    fine = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(cloud))
-    fine = np.asarray(fine.voxel_down_sample(settings.voxel_mm / 4).points)
+    if sigma is not None and len(sigma) != len(cloud):
+        raise ValueError("sigma must hold one σ per point of the cloud")
+    # a fine grid first (a quarter voxel), to bound the work of registration
+    fine, sigma = voxel_mean(cloud, np.floor(cloud / (settings.voxel_mm / 4)).astype(np.int64),
+                             sigma)
     scene = scene_of(mesh)
     icp = settings.registration == "icp"
     if icp and settings.has_datum:  # fit on the points whose CAD foot lies in the datum box
@@ -293,6 +336,8 @@ def inspect(mesh: trimesh.Trimesh, cloud, settings: MapSettings | None = None,
     fine = reg.apply(fine)
     first = error_map(mesh, fine, settings.tolerance_mm, scene)
     near = np.abs(first.distance_mm) <= settings.outlier_mm
-    emap = error_map(mesh, thin(fine[near], first.foot[near], first.face[near], mesh,
-                                settings.voxel_mm), settings.tolerance_mm, scene)
+    kept, kept_sigma = thin(fine[near], first.foot[near], first.face[near], mesh,
+                            settings.voxel_mm, None if sigma is None else sigma[near])
+    emap = dataclasses.replace(error_map(mesh, kept, settings.tolerance_mm, scene),
+                               sigma_mm=kept_sigma)
     return reg, emap, int((~near).sum())

@@ -186,6 +186,12 @@ class FeedbackLoop:
         scans = [s for s in self.scans if s.viewpoint.k <= k]
         return np.concatenate([s.points for s in scans]) if scans else np.zeros((0, 3))
 
+    def sigma_at(self, k: int) -> np.ndarray:
+        """(n,) float: the σ of each point of :meth:`cloud_at` ``k`` (mm), in its order."""
+        scans = [s for s in self.scans if s.viewpoint.k <= k]
+        return np.concatenate([s.sigma_mm for s in scans]).astype(float) if scans \
+            else np.zeros(0)
+
     def _measurable(self) -> tuple[np.ndarray, np.ndarray]:
         """(n,) bool twice: samples some admissible viewpoint could measure, and those some
         view the arm holds could (with ``loop.require_reach``; else the same).

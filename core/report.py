@@ -130,8 +130,9 @@ def error_map_block(loop, world, map_settings, out=None) -> dict:
     from core.planning.patches import segment
 
     mesh = loop.surf.mesh
-    cloud = np.concatenate([s.points for s in loop.scans])
-    registration, emap, outliers = inspect(mesh, cloud, map_settings, loop.part.placement)
+    k = len(loop.records)
+    registration, emap, outliers = inspect(mesh, loop.cloud_at(k), map_settings,
+                                           loop.part.placement, loop.sigma_at(k))
     worst = emap.worst()
     if out is not None:
         write_error_map(out, mesh, emap, worst, go_no_go=map_settings.colours == "go_no_go")

@@ -78,7 +78,7 @@ try:
         reg, base, outliers = common.memo(
             loop, ("emap", params),
             lambda: inspect(loop.surf.mesh, loop.cloud_at(len(loop.records)), map_settings,
-                            loop.part.placement))
+                            loop.part.placement, loop.sigma_at(len(loop.records))))
 except InputError as exc:
     st.error(str(exc))
     st.stop()

@@ -37,7 +37,7 @@ def test_thinning_keeps_more_points_where_the_surface_bends():
     mesh = load_sample("pillar")[0].placed()
     # denser than the finest voxel, so the voxels and not the input set the density
     points, face = trimesh.sample.sample_surface(mesh, 1_500_000, seed=0)
-    kept = thin(points, points, face, mesh, 1.0)  # the samples lie on M: their own feet
+    kept, _ = thin(points, points, face, mesh, 1.0)  # the samples lie on M: their own feet
     faces = error_map(mesh, kept).face
     bend = curvature_deg(mesh) >= 22.5
     density = [np.isin(faces, np.flatnonzero(sel)).sum() / mesh.area_faces[sel].sum()
@@ -159,3 +159,21 @@ def test_a_datum_box_off_the_part_says_so():
                                           datum_mm=(5000, 0, 0, 6000, 10, 10)))
     with pytest.raises(InputError, match="min below its max"):
         MapSettings(datum_mm=(10, 0, 0, 0, 10, 10))
+
+
+def test_the_map_combines_overlapping_points_by_their_sigma_as_lambda_does():
+    plate = trimesh.creation.box((100.0, 100.0, 10.0))
+    rng = np.random.default_rng(2)
+    good = np.column_stack([rng.uniform(-45, 45, (40_000, 2)), np.full(40_000, 5.0)])
+    bad = np.column_stack([rng.uniform(-45, 45, (40_000, 2)), np.full(40_000, 5.3)])
+    cloud = np.vstack([good, bad])  # a good scan on the top and a poor one 0.3 mm proud
+    sigma = np.r_[np.full(40_000, 0.02), np.full(40_000, 0.3)]
+    _, plain, _ = inspect(plate, cloud)
+    _, weighted, _ = inspect(plate, cloud, sigma=sigma)
+    assert plain.sigma_mm is None and 0.1 < plain.distance_mm.mean() < 0.2
+    assert abs(weighted.distance_mm.mean()) < 0.01  # the poor scan barely moves the map
+    # each thinned point's σ: its voxel's points combined, below the best of them where
+    # several good points meet; only a few voxels hold poor points alone
+    assert len(weighted.sigma_mm) == len(weighted.points)
+    assert np.median(weighted.sigma_mm) < 0.02 and weighted.sigma_mm.max() <= 0.3
+    assert np.mean(weighted.sigma_mm > 0.05) < 0.02
