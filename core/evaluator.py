@@ -27,6 +27,7 @@ from core.viewpoint import sensor_frame
 
 DEFECTS = ("shadow", "reflection", "inaccuracy", "uncovered")
 OFFSET_MM = 2.0  # farther from the CAD surface than any as-built deviation this tool expects
+SPREAD_POINTS = 50_000  # points of a scan the measured spread is pooled from
 # the sensor's cause of a lost pixel -> the defect class g_k answers it with
 DEFECT_OF_CAUSE = {SHADOW: "shadow", GRAZING: "shadow", GLARE: "reflection",
                    LOW_CONTRAST: "inaccuracy", OUT_OF_FOCUS: "uncovered",
@@ -126,7 +127,8 @@ def contribution(surf: Surface, scan: Scan, radius_mm: float, tree=None) -> np.n
 
     Rows: Σ over the scan's points in the cell of 1/σ² divided by their count (the scan's
     mean inverse variance there), Σ 1/σ², Σ offset/σ² (offset along the sample's normal);
-    then the count of points, Σ offset and Σ offset² (unweighted, for the measured spread).
+    then, for the measured spread, the count, Σ d and Σ d² of up to SPREAD_POINTS of its
+    points, d the point's signed distance to M (unweighted).
     Each point goes to its nearest surface sample if that lies within ``radius_mm``, on the
     same face: its offset along the sample's normal under ``OFFSET_MM`` and its own normal
     (the sensor's estimate, where it has one) within 45° of the sample's. Points just across
@@ -149,9 +151,18 @@ def contribution(surf: Surface, scan: Scan, radius_mm: float, tree=None) -> np.n
     out[1] = np.bincount(cell, w, minlength=n)
     out[0] = out[1] / np.maximum(count, 1)
     out[2] = np.bincount(cell, w * offset, minlength=n)
-    out[3] = count
-    out[4] = np.bincount(cell, offset, minlength=n)
-    out[5] = np.bincount(cell, offset ** 2, minlength=n)
+    # the measured spread: each point's signed distance to M itself (not to the sample's
+    # tangent plane, which a curved face would bend away from), on a spread-out subsample
+    pick = np.arange(0, len(hit), max(1, len(hit) // SPREAD_POINTS))
+    closest = surf.scene.compute_closest_points(
+        o3d.core.Tensor(scan.points[hit[pick]].astype(np.float32)))
+    gap = scan.points[hit[pick]] - closest["points"].numpy()
+    side = np.einsum("ij,ij->i", gap, surf.mesh.face_normals[
+        closest["primitive_ids"].numpy().astype(np.int64)])
+    distance = np.linalg.norm(gap, axis=1) * np.where(side < 0, -1.0, 1.0)
+    out[3] = np.bincount(cell[pick], minlength=n)
+    out[4] = np.bincount(cell[pick], distance, minlength=n)
+    out[5] = np.bincount(cell[pick], distance ** 2, minlength=n)
     return out
 
 
@@ -178,11 +189,12 @@ def fuse(surf: Surface, scans: list[Scan], radius_mm: float, cache: dict | None 
     return covered, sigma, height, total[3:]
 
 
-def measured_spread(surf: Surface, height, sums) -> float:
-    """The measured σ (mm): the spread of the points along the normal about the fused
-    surface, pooled over the expected samples with two points or more,
-    sqrt(Σ_s Σ_i (x_i − h_s)² / Σ_s (n_s − 1)); the paper's "standard deviation of points
-    all over the point cloud", where Table 1's σ is the model's. NaN with too few points.
+def measured_spread(surf: Surface, sums) -> float:
+    """The measured σ (mm): the spread of the points about the fused surface, pooled over the
+    expected samples with two points or more, sqrt(Σ_s Σ_i (d_i − d̄_s)² / Σ_s (n_s − 1)),
+    d the points' signed distances to M (``sums``: count, Σ d, Σ d² per sample); the paper's
+    "standard deviation of points all over the point cloud", where Table 1's σ is the
+    model's. NaN with too few points.
 
     It holds the noise the data show, and the disagreement of overlapping scans (the robot's
     pose error between views), which the model's σ does not."""
@@ -190,8 +202,7 @@ def measured_spread(surf: Surface, height, sums) -> float:
     use = surf.expected & (count >= 2)
     if not use.any():
         return float("nan")
-    h = height[use]
-    residual = squares[use] - 2 * h * total[use] + count[use] * h ** 2
+    residual = squares[use] - total[use] ** 2 / count[use]
     return float(np.sqrt(max(residual.sum(), 0.0) / (count[use] - 1).sum()))
 
 
@@ -316,7 +327,7 @@ def evaluate(surf: Surface, measurable: np.ndarray, scans: list[Scan], tc: TaskC
                       float(abs(complex(w * u, v))), table_sigma,
                       int(sum(len(s.points) for s in scans)), measurable_area, hole_area,
                       float(covered_area.sum()),
-                      measured_sigma_mm=measured_spread(surf, height, sums))
+                      measured_sigma_mm=measured_spread(surf, sums))
 
 
 def point_cloud(scans: list[Scan], voxel_mm: float | None = None) -> o3d.geometry.PointCloud:
