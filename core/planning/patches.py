@@ -46,16 +46,24 @@ def _fibonacci(count: int) -> np.ndarray:
 
 
 def main_azimuth_deg(normals, weights) -> float:
-    """The azimuth (deg) of the largest-area wall direction: the area of the faces within 45°
-    of horizontal, binned by azimuth in 1° bins and smoothed over ±3°."""
+    """The azimuth (deg) of the part's dominant wall direction, or 0 where it has none.
+
+    The area of the faces within 45° of horizontal is binned by azimuth in 1° bins. Where,
+    smoothed over ±15°, its largest value is not 1.5× its mean (a turned part's walls face
+    every way), there is no dominant wall and the answer is 0, so the seeds do not follow
+    the tessellation's facets; else it is the peak smoothed over ±3°.
+    """
     normals = np.asarray(normals, float)
     wall = np.abs(normals[:, 2]) < math.sqrt(0.5)
     if not wall.any():
         return 0.0
     azimuth = np.degrees(np.arctan2(normals[wall, 1], normals[wall, 0])) % 360.0
     area = np.bincount(azimuth.astype(int) % 360, np.asarray(weights, float)[wall], 360)
-    smooth = sum(np.roll(area, shift) for shift in range(-3, 4))
-    return float(np.argmax(smooth)) + 0.5
+    wide = sum(np.roll(area, shift) for shift in range(-15, 16))
+    if wide.max() < 1.5 * wide.mean():
+        return 0.0
+    narrow = sum(np.roll(area, shift) for shift in range(-3, 4))
+    return float(np.argmax(narrow)) + 0.5
 
 
 def normal_seeds(normals, weights, angle_deg: float) -> np.ndarray:
