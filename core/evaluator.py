@@ -266,7 +266,7 @@ def evaluate(surf: Surface, measurable: np.ndarray, scans: list[Scan], tc: TaskC
     -------
     Evaluation
     """
-    spacing = float(np.sqrt(surf.mesh.area / len(surf.points)))
+    spacing = surf.spacing_mm
     radius = radius_mm or 1.5 * spacing
     graph = graph if graph is not None else sample_graph(surf, 2.0 * spacing)
     covered, sigma, height, sums = fuse(surf, scans, radius, cache)

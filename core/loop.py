@@ -203,8 +203,8 @@ class FeedbackLoop:
         their cone judged on the samples within half a field of them (one ray batch each);
         its directions that add most are tried on the arm, REACH_TRIES at most, until one is
         held: what it measures is reachable, and it is a witness g_k may use. Only the views
-        that see the anchor itself are judged on the rest. A sample
-        that TRIES_PER_SAMPLE cones aimed near it gave no held view for is unreachable.
+        that see the anchor itself are judged on the rest. A sample that TRIES_PER_SAMPLE
+        cones aimed near it gave no held view for is unreachable.
         """
         surf, tc = self.surf, self.tc
         reach_seen = measured_by_any(surf, self.viewpoints, tc, self.sensor, self.material)

@@ -173,7 +173,7 @@ def feedback_viewpoints(surf: Surface, evaluation: Evaluation, existing: list[Vi
     list of Viewpoint
         With ``k`` and ``cause`` set and ids following the existing ones.
     """
-    spacing = float(np.sqrt(surf.mesh.area / len(surf.points)))
+    spacing = surf.spacing_mm
     eps = 4.0 * spacing
     groups = []
     for cause in ("shadow", "reflection", "uncovered", "inaccuracy"):

@@ -70,7 +70,7 @@ def normal_seeds(normals, weights, angle_deg: float) -> np.ndarray:
     """(k, 3) float: unit directions such that every normal lies within ``angle_deg`` of one.
 
     A fixed cover of the sphere in rings about the cell's up (:func:`ring_directions`),
-    turned so that one seed faces the part's largest wall direction
+    turned so that one seed faces the part's dominant wall direction where it has one
     (:func:`main_azimuth_deg`), keeping the seeds some normal is nearest to. Fixed rather
     than fitted to the normals, the seeds of a curved face do not change when it is
     tessellated finer; k is small (a box gives 6, a gently curved panel 1).
