@@ -16,10 +16,12 @@ import open3d as o3d
 import scipy.sparse
 import scipy.sparse.csgraph
 import scipy.spatial
+import trimesh
 
 from core import sensor as instrument
 from core.constraints import TaskConstraints
 from core.planning.coverage import Surface, sample_graph, unoccluded
+from core.registration import align_heights
 from core.scanner import (BACKGROUND, GLARE, GRAZING, LOW_CONTRAST, OUT_OF_FOCUS, SHADOW,
                           VALID, Scan)
 from core.sensor import SensorConfig
@@ -27,7 +29,6 @@ from core.viewpoint import sensor_frame
 
 DEFECTS = ("shadow", "reflection", "inaccuracy", "uncovered")
 OFFSET_MM = 2.0  # farther from the CAD surface than any as-built deviation this tool expects
-SPREAD_POINTS = 50_000  # points of a scan the measured spread is pooled from
 # the sensor's cause of a lost pixel -> the defect class g_k answers it with
 DEFECT_OF_CAUSE = {SHADOW: "shadow", GRAZING: "shadow", GLARE: "reflection",
                    LOW_CONTRAST: "inaccuracy", OUT_OF_FOCUS: "uncovered",
@@ -69,22 +70,27 @@ class Evaluation:
         (Σ_scans 1/σ_scan²)^-1/2, σ_scan = (mean of 1/σ² over that scan's points in the
         sample's cell)^-1/2, a typical point σ that good points dominate; inf where uncovered.
     height_mm : (n,) float
-        Per sample, the σ-weighted mean offset of its points along the normal (NaN uncovered).
+        Per sample, the σ-weighted mean signed distance of its points to M (NaN uncovered).
     change_mm : (n,) float
         Per sample, how far the fused surface moved since the previous iteration where new
         points fell on it (NaN where it was not re-measured, and at k = 0).
     holes : list of Hole
     inaccurate : (n,) bool
         The inaccuracy map IA: covered samples whose σ exceeds the accuracy target, or
-        whose fused surface moved by more than it since the previous iteration (the clouds
-        there disagree, as the paper's error evaluator compares them).
+        whose fused surface moved by more than it, and by more than three times what noise
+        would move it, since the previous iteration (the clouds there disagree, as the
+        paper's error evaluator compares them).
     defect_points : dict of str -> (m, 3) float
         IS ("shadow"), IR ("reflection"), IA ("inaccuracy") and "uncovered" points (mm).
     u : float
         Hole area over the measurable area (u_k).
     v_mm : float
-        v_k: the RMS change of the fused surface since the previous iteration, over the area
-        the new scans re-measured (0 if they re-measured none); at k = 0, σ.
+        v_k: how far the fused surface moved since the previous iteration beyond what the
+        points' noise moves it, over the area the new scans re-measured: the root of the
+        area-weighted mean of change² − (s_old² − s_new²), s a sample's ``height_sigma_mm``
+        (0 if that is negative, or if they re-measured none); at k = 0, σ. A surface the new
+        scans confirm has v_k near 0 however noisy its points; one they contradict (the scans
+        disagree by more than their noise: a pose error, glare, a systematic error) does not.
     q : float
         |w·u + j·v| (Eqn 2.18).
     sigma : float
@@ -94,6 +100,12 @@ class Evaluation:
     measurable_area_mm2, hole_area_mm2, covered_area_mm2 : float
     measured_sigma_mm : float
         The measured σ: the points' spread about the fused surface (:func:`measured_spread`).
+    height_sigma_mm : (n,) float
+        Per sample, the σ of its height as the σ-weighted mean of its points,
+        (Σ 1/σ²)^-1/2 over them (mm; inf where uncovered): the fringe noise's share of its
+        uncertainty.
+    change_rms_mm : float
+        The plain RMS of the change over the re-measured area (mm), noise and all; at k = 0, σ.
     """
 
     covered: np.ndarray
@@ -112,6 +124,8 @@ class Evaluation:
     hole_area_mm2: float
     covered_area_mm2: float
     measured_sigma_mm: float = float("nan")
+    height_sigma_mm: np.ndarray | None = None
+    change_rms_mm: float = float("nan")
 
     def defect_counts(self) -> dict[str, int]:
         """Holes per defect class, and the inaccurate region as one entry."""
@@ -122,57 +136,101 @@ class Evaluation:
         return counts
 
 
+def signed_distance(surf: Surface, points: np.ndarray) -> np.ndarray:
+    """(m,) float: each point's signed distance to M (mm; + outside, by the closest
+    triangle's outward normal), from Open3D's BVH."""
+    if len(points) == 0:
+        return np.zeros(0)
+    closest = surf.scene.compute_closest_points(o3d.core.Tensor(points.astype(np.float32)))
+    gap = points - closest["points"].numpy()
+    side = np.einsum("ij,ij->i", gap, surf.mesh.face_normals[
+        closest["primitive_ids"].numpy().astype(np.int64)])
+    return np.linalg.norm(gap, axis=1) * np.where(side < 0, -1.0, 1.0)
+
+
+def cell_sums(surf: Surface, points: np.ndarray, normals: np.ndarray, sigma_mm: np.ndarray,
+              radius_mm: float, tree=None):
+    """Points matched to the surface samples they measure.
+
+    Each point goes to its nearest surface sample if that lies within ``radius_mm``, on the
+    same face: its offset along the sample's normal under ``OFFSET_MM`` and its own normal
+    (the sensor's estimate, NaN where it has none) within 45° of the sample's. Points just
+    across an edge are so kept from bending the fused surface of the face next to it. A
+    point's height is its signed distance to M itself, not to the sample's tangent plane: on a
+    fillet of a few mm radius the plane lies up to a tenth of a mm off the surface within one
+    sample's cell, and scans that cover the cell differently would disagree by that.
+
+    Parameters
+    ----------
+    surf : Surface
+    points, normals : (m, 3) float
+        Measured points and their estimated normals (mm, base frame).
+    sigma_mm : (m,) float
+    radius_mm : float
+    tree : scipy.spatial.cKDTree of ``surf.points``, optional
+
+    Returns
+    -------
+    hit : (h,) int
+        The matched points.
+    cell : (h,) int
+        Their samples.
+    height : (h,) float
+        Their signed distances to M (mm).
+    weight : (h,) float
+        1/σ² (mm^-2).
+    """
+    tree = tree or scipy.spatial.cKDTree(surf.points)
+    distance, nearest = tree.query(points, distance_upper_bound=radius_mm, workers=-1)
+    hit = np.flatnonzero(np.isfinite(distance))
+    cell = nearest[hit]
+    offset = np.einsum("ij,ij->i", points[hit] - surf.points[cell], surf.normals[cell])
+    agree = np.einsum("ij,ij->i", np.nan_to_num(normals[hit]), surf.normals[cell])
+    same_face = (np.abs(offset) < OFFSET_MM) & ((agree > 0.7) | np.isnan(normals[hit, 0]))
+    hit, cell = hit[same_face], cell[same_face]
+    return hit, cell, signed_distance(surf, points[hit]), 1.0 / sigma_mm[hit].astype(float) ** 2
+
+
+def scan_heights(surf: Surface, scan: Scan, radius_mm: float, tree=None):
+    """(n,) float twice: one scan's Σ 1/σ² per sample and its σ-weighted height there (mm
+    along the normal; NaN where it has no point), matched as :func:`cell_sums` does."""
+    n = len(surf.points)
+    if len(scan.points) == 0:
+        return np.zeros(n), np.full(n, np.nan)
+    _, cell, height, w = cell_sums(surf, scan.points, scan.normals, scan.sigma_normal_mm, radius_mm,
+                                   tree)
+    weight = np.bincount(cell, w, minlength=n)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return weight, np.bincount(cell, w * height, minlength=n) / weight
+
+
 def contribution(surf: Surface, scan: Scan, radius_mm: float, tree=None) -> np.ndarray:
     """(6, n) float: one scan's share of the fused surface per sample.
 
     Rows: Σ over the scan's points in the cell of 1/σ² divided by their count (the scan's
-    mean inverse variance there), Σ 1/σ², Σ offset/σ² (offset along the sample's normal);
-    then, for the measured spread, the count, Σ d and Σ d² of up to SPREAD_POINTS of its
-    points, d the point's signed distance to M (unweighted).
-    Each point goes to its nearest surface sample if that lies within ``radius_mm``, on the
-    same face: its offset along the sample's normal under ``OFFSET_MM`` and its own normal
-    (the sensor's estimate, where it has one) within 45° of the sample's. Points just across
-    an edge are so kept from bending the fused surface of the face next to it.
+    mean inverse variance there), Σ 1/σ², Σ d/σ²; then, for the measured spread, the count,
+    Σ d and Σ d² (unweighted); d the point's signed distance to M. Points are matched to
+    samples by :func:`cell_sums`.
     """
     n = len(surf.points)
     out = np.zeros((6, n))
     if len(scan.points) == 0:
         return out
-    tree = tree or scipy.spatial.cKDTree(surf.points)
-    distance, nearest = tree.query(scan.points, distance_upper_bound=radius_mm, workers=-1)
-    hit = np.flatnonzero(np.isfinite(distance))
-    cell = nearest[hit]
-    offset = np.einsum("ij,ij->i", scan.points[hit] - surf.points[cell], surf.normals[cell])
-    agree = np.einsum("ij,ij->i", np.nan_to_num(scan.normals[hit]), surf.normals[cell])
-    same_face = (np.abs(offset) < OFFSET_MM) & ((agree > 0.7) | np.isnan(scan.normals[hit, 0]))
-    hit, cell, offset = hit[same_face], cell[same_face], offset[same_face]
-    w = 1.0 / scan.sigma_mm[hit].astype(float) ** 2
+    _, cell, height, w = cell_sums(surf, scan.points, scan.normals, scan.sigma_normal_mm, radius_mm,
+                                   tree)
     count = np.bincount(cell, minlength=n)
     out[1] = np.bincount(cell, w, minlength=n)
     out[0] = out[1] / np.maximum(count, 1)
-    out[2] = np.bincount(cell, w * offset, minlength=n)
-    # the measured spread: each point's signed distance to M itself (not to the sample's
-    # tangent plane, which a curved face would bend away from), on a spread-out subsample
-    pick = np.arange(0, len(hit), max(1, len(hit) // SPREAD_POINTS))
-    closest = surf.scene.compute_closest_points(
-        o3d.core.Tensor(scan.points[hit[pick]].astype(np.float32)))
-    gap = scan.points[hit[pick]] - closest["points"].numpy()
-    side = np.einsum("ij,ij->i", gap, surf.mesh.face_normals[
-        closest["primitive_ids"].numpy().astype(np.int64)])
-    distance = np.linalg.norm(gap, axis=1) * np.where(side < 0, -1.0, 1.0)
-    out[3] = np.bincount(cell[pick], minlength=n)
-    out[4] = np.bincount(cell[pick], distance, minlength=n)
-    out[5] = np.bincount(cell[pick], distance ** 2, minlength=n)
+    out[2] = np.bincount(cell, w * height, minlength=n)
+    out[3] = count
+    out[4] = np.bincount(cell, height, minlength=n)
+    out[5] = np.bincount(cell, height ** 2, minlength=n)
     return out
 
 
-def fuse(surf: Surface, scans: list[Scan], radius_mm: float, cache: dict | None = None):
-    """Per sample: covered, fused σ and σ-weighted height of the points of all scans, and the
-    sums of the measured spread (count, Σ offset, Σ offset²; rows of (3, n)).
-
-    A scan's :func:`contribution` is kept in ``cache`` (by the scan's identity), so each scan
-    is matched to the samples once however many iterations follow.
-    """
+def _totals(surf: Surface, scans: list[Scan], radius_mm: float, cache: dict | None):
+    """(6, n) float: the :func:`contribution` of ``scans`` summed, each computed once and kept
+    in ``cache`` (by the scan's identity)."""
     cache = {} if cache is None else cache
     tree = None
     total = np.zeros((6, len(surf.points)))
@@ -181,12 +239,50 @@ def fuse(surf: Surface, scans: list[Scan], radius_mm: float, cache: dict | None 
             tree = tree or scipy.spatial.cKDTree(surf.points)
             cache[id(scan)] = (scan, contribution(surf, scan, radius_mm, tree))
         total += cache[id(scan)][1]
+    return total
+
+
+def fuse(surf: Surface, scans: list[Scan], radius_mm: float, cache: dict | None = None):
+    """Per sample: covered, fused σ and σ-weighted height of the points of all scans, the
+    height's own σ as a mean of those points, (Σ 1/σ²)^-1/2, and the sums of the measured
+    spread (count, Σ d, Σ d²; rows of (3, n)).
+
+    A scan's :func:`contribution` is kept in ``cache`` (by the scan's identity), so each scan
+    is matched to the samples once however many iterations follow.
+    """
+    total = _totals(surf, scans, radius_mm, cache)
     inv_var, weight_sum, height_sum = total[:3]
     covered = inv_var > 0
     with np.errstate(divide="ignore", invalid="ignore"):
         sigma = np.where(covered, 1.0 / np.sqrt(inv_var), np.inf)
         height = np.where(covered, height_sum / weight_sum, np.nan)
-    return covered, sigma, height, total[3:]
+        height_sigma = np.where(covered, 1.0 / np.sqrt(weight_sum), np.inf)
+    return covered, sigma, height, height_sigma, total[3:]
+
+
+def align(surf: Surface, scan: Scan, scans: list[Scan], radius_mm: float,
+          cache: dict | None = None, *, prior_mm: float = 0.03, prior_deg: float = 0.003):
+    """Register ``scan`` onto the fused surface of ``scans`` (the scans before it) where the
+    two overlap, before it joins Pc: (the moved Scan, its Alignment).
+
+    The robot's pose error gives each scan its own small rigid offset; fused unaligned,
+    overlapping scans disagree by it, and the fused surface moves by it whenever a view is
+    added, which v_k would read as a measurement change. The fit is
+    :func:`core.registration.align_heights` on the samples both measure (heights along the
+    normals, each side weighted by its Σ 1/σ²), with the arm's pose repeatability
+    (``prior_mm`` per axis, ``prior_deg``) as its prior; the points and normals move with it.
+    """
+    total = _totals(surf, scans, radius_mm, cache)
+    weight, height = scan_heights(surf, scan, radius_mm)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        reference = total[2] / total[1]
+    fit = align_heights(surf.points, surf.normals, height, weight, reference, total[1],
+                        prior_mm=prior_mm, prior_deg=prior_deg)
+    if fit.rank == 0:
+        return scan, fit
+    normals = scan.normals @ fit.transform[:3, :3].T  # NaN rows stay NaN
+    return dataclasses.replace(scan, points=trimesh.transform_points(scan.points, fit.transform),
+                               normals=normals), fit
 
 
 def measured_spread(surf: Surface, sums) -> float:
@@ -269,7 +365,7 @@ def evaluate(surf: Surface, measurable: np.ndarray, scans: list[Scan], tc: TaskC
     spacing = surf.spacing_mm
     radius = radius_mm or 1.5 * spacing
     graph = graph if graph is not None else sample_graph(surf, 2.0 * spacing)
-    covered, sigma, height, sums = fuse(surf, scans, radius, cache)
+    covered, sigma, height, height_sigma, sums = fuse(surf, scans, radius, cache)
     wanted = measurable & surf.expected
     missing = wanted & ~covered
 
@@ -292,12 +388,17 @@ def evaluate(surf: Surface, measurable: np.ndarray, scans: list[Scan], tc: TaskC
         holes = [Hole(index[g], index[g][near_covered[g]], float(area[h]), str(cause[h]))
                  for h, g in enumerate(groups)]  # one small record per hole
     change = np.full(len(covered), np.nan)
+    expected = np.zeros(len(covered))  # the variance of the change the points' noise explains
     if previous is not None:
         # re-measured: covered before, and new points since (they always lower its σ)
         again = covered & previous.covered & (sigma < previous.sigma_mm * (1 - 1e-9))
         change[again] = height[again] - previous.height_mm[again]
+        # one more independent measurement moves a mean by s_old² − s_new² in variance
+        expected[again] = np.maximum(previous.height_sigma_mm[again] ** 2
+                                     - height_sigma[again] ** 2, 0.0)
     with np.errstate(invalid="ignore"):
-        unsettled = np.abs(change) > sigma_target_mm
+        # unsettled: moved by more than the accuracy target, and by more than noise would
+        unsettled = (np.abs(change) > sigma_target_mm) & (change ** 2 > 9 * expected)
     inaccurate = covered & wanted & ((sigma > sigma_target_mm) | unsettled)
     defect_points = {d: np.zeros((0, 3)) for d in DEFECTS}
     for d in ("shadow", "reflection", "uncovered"):
@@ -316,18 +417,20 @@ def evaluate(surf: Surface, measurable: np.ndarray, scans: list[Scan], tc: TaskC
         if covered_area.sum() > 0 else float("inf")
     u = hole_area / measurable_area if measurable_area > 0 else 0.0
     again = np.isfinite(change) & surf.expected
+    raw = v = 0.0
     if previous is None:
-        v = table_sigma  # nothing to compare yet: the noise level
+        raw = v = table_sigma  # nothing to compare yet: the noise level
     elif again.any():
-        v = float(np.sqrt((surf.weight[again] * change[again] ** 2).sum()
-                          / surf.weight[again].sum()))
-    else:
-        v = 0.0
+        area = surf.weight[again]
+        raw = float(np.sqrt((area * change[again] ** 2).sum() / area.sum()))
+        excess = (area * (change[again] ** 2 - expected[again])).sum() / area.sum()
+        v = float(np.sqrt(max(excess, 0.0)))
     return Evaluation(covered, sigma, height, change, holes, inaccurate, defect_points, u, v,
                       float(abs(complex(w * u, v))), table_sigma,
                       int(sum(len(s.points) for s in scans)), measurable_area, hole_area,
                       float(covered_area.sum()),
-                      measured_sigma_mm=measured_spread(surf, sums))
+                      measured_sigma_mm=measured_spread(surf, sums),
+                      height_sigma_mm=height_sigma, change_rms_mm=raw)
 
 
 def point_cloud(scans: list[Scan], voxel_mm: float | None = None) -> o3d.geometry.PointCloud:

@@ -89,8 +89,8 @@ def write_viewpoints(path: str | Path, viewpoints) -> None:
 
 
 TABLE1_COLUMNS = ("k", "sigma_mm", "measured_sigma_mm", "truth_rms_mm", "time_s", "points", "Q",
-                  "u", "v_mm", "viewpoints", "new_viewpoints", "coverage", "unreachable_share",
-                  "require_reach")
+                  "u", "hole_area_mm2", "v_mm", "change_rms_mm", "viewpoints",
+                  "new_viewpoints", "coverage", "unreachable_share", "require_reach")
 
 
 def write_table1(path: str | Path, records) -> None:

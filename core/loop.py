@@ -16,7 +16,7 @@ import numpy as np
 from core import settings as registry
 from core.error_map import fused_rms_vs_truth
 from core.errors import InputError
-from core.evaluator import evaluate
+from core.evaluator import align, evaluate
 from core.planning.cone import ROLLS_DEG, cone_measurable, cone_views
 from core.planning.coverage import (measurable, measurable_many, measured_by_any, sample_graph,
                                     surface)
@@ -48,6 +48,9 @@ class LoopSettings:
         0.1, "mm", "accuracy target: a fused σ above it marks the inaccuracy map IA")
     max_shots: int = setting(16, "", "most shots M g_k may ask for at one viewpoint")
     max_new: int = setting(12, "", "most new viewpoints g_k adds in one iteration")
+    align_scans: bool = setting(
+        True, "", "true: each scan is registered onto the fused surface of the scans before "
+        "it where they overlap (the robot's pose error between views), before it joins Pc")
     require_reach: bool = setting(
         True, "", "true: Γ scans only views the robot reaches, and the surface no reachable "
         "view measures is 'unreachable', out of u_k; false: a sensor-only study")
@@ -94,13 +97,14 @@ class IterationRecord:
     require_reach: bool = True
     measured_sigma_mm: float = float("nan")
     truth_rms_mm: float | None = None
+    change_rms_mm: float = float("nan")
 
     def as_dict(self) -> dict:
         out = dataclasses.asdict(self)
         for key in ("hole_area_mm2", "u", "v_mm", "q", "sigma_mm", "time_s", "coverage",
                     "unreachable_mm2", "unreachable_share"):
             out[key] = round(out[key], 6)
-        for key in ("measured_sigma_mm", "truth_rms_mm"):  # None: unknown (valid JSON)
+        for key in ("measured_sigma_mm", "truth_rms_mm", "change_rms_mm"):  # None: unknown
             value = out[key]
             out[key] = round(value, 6) if value is not None and math.isfinite(value) else None
         out["Q"] = out.pop("q")  # the paper's symbol, as report.json names it
@@ -143,7 +147,8 @@ class FeedbackLoop:
         # the world, for Γ only; everything else below is the planner's own knowledge
         self._world = build_world_scene(part, world, world_settings, self.material)
         self._truth = world  # for Table 1's truth column only: f0, Λ and g_k never read it
-        self.surf = surface(part, self.plan.fixture_z(part), self.plan.coverage_spacing_mm, seed)
+        # the planner's samples of M do not follow the world's noise seed: one TC, one f0
+        self.surf = surface(part, self.plan.fixture_z(part), self.plan.coverage_spacing_mm)
         self.require_reach = self.settings.require_reach
         table_z = part.cell["table_z_mm"] if part.cell else None
         self.reach_test = ReachTest(self.robot, self.surf.mesh, table_z)
@@ -162,6 +167,7 @@ class FeedbackLoop:
         self._setup_s = time.perf_counter() - start
         self.setup_robot_s = self.reach_test.time_s  # the arm's share of f0 and measurable
         self.scans = []
+        self.alignments: list = []  # per scan, its Alignment onto the scans before it (or None)
         self.records: list[IterationRecord] = []
         self.evaluation = None
         self.evaluations: list = []  # Λ's result at every k, to look back at
@@ -187,9 +193,10 @@ class FeedbackLoop:
         return np.concatenate([s.points for s in scans]) if scans else np.zeros((0, 3))
 
     def sigma_at(self, k: int) -> np.ndarray:
-        """(n,) float: the σ of each point of :meth:`cloud_at` ``k`` (mm), in its order."""
+        """(n,) float: the σ of each point of :meth:`cloud_at` ``k`` along the surface normal
+        (mm, :attr:`core.scanner.Scan.sigma_normal_mm`), in its order."""
         scans = [s for s in self.scans if s.viewpoint.k <= k]
-        return np.concatenate([s.sigma_mm for s in scans]).astype(float) if scans \
+        return np.concatenate([s.sigma_normal_mm for s in scans]).astype(float) if scans \
             else np.zeros(0)
 
     def _measurable(self) -> tuple[np.ndarray, np.ndarray]:
@@ -202,8 +209,10 @@ class FeedbackLoop:
         to ANCHORS samples spread over what is measurable but not yet by a held view get
         their cone judged on the samples within half a field of them (one ray batch each);
         its directions that add most are tried on the arm, REACH_TRIES at most, until one is
-        held: what it measures is reachable, and it is a witness g_k may use. Only the views
-        that see the anchor itself are judged on the rest. A sample that TRIES_PER_SAMPLE
+        held (:meth:`_witness`), from the standoff and, if none is, from the closer distance
+        g_k's inaccuracy views take (D1 + ¼(S − D1), where a far reach may still be held):
+        what it measures is reachable, and it is a witness g_k may use. Only the views that
+        see the anchor itself are judged on the rest. A sample that TRIES_PER_SAMPLE
         cones aimed near it gave no held view for is unreachable.
         """
         surf, tc = self.surf, self.tc
@@ -219,39 +228,53 @@ class FeedbackLoop:
         aimed = max(2 * self.surf.spacing_mm,
                     math.sqrt(surf.weight[open_].sum() / max(len(anchors), 1)))
         tries = np.zeros(len(surf.points), int)  # cones aimed near a sample, none held
+        near = tc.focus_limits_mm[0]
+        distances = (tc.standoff_mm, near + 0.25 * (tc.standoff_mm - near))
         for a in anchors:  # one cone of candidates per anchor, a batch of ray tests each
             undecided = sensor_seen & ~reach_seen & (tries < TRIES_PER_SAMPLE)
             distance = np.linalg.norm(surf.points - surf.points[a], axis=1)
             region = np.flatnonzero(undecided & (distance < 0.5 * min(tc.fov_mm)))
             if not undecided[a]:
                 continue
-            views = cone_views(surf.points[a], surf.normals[a], tc, fixture_z=surf.fixture_z,
-                               cause="uncovered")
-            sees_anchor = measurable_many(surf, views, tc, self.sensor, self.material, [a])[:, 0]
-            seen = np.zeros((len(views), len(region)), bool)  # judged for those that see it
-            seen[sees_anchor] = measurable_many(surf, [v for v, s in zip(views, sees_anchor)
-                                                       if s], tc, self.sensor, self.material,
-                                                region)
-            gains = seen @ surf.weight[region]
-            # the best roll of each direction (the arm tries the other rolls itself), the
-            # best few directions in turn until one is held
-            per_direction = gains.reshape(len(ROLLS_DEG), -1)
-            best_roll = per_direction.argmax(axis=0)
-            order = np.argsort(-per_direction.max(axis=0))[:REACH_TRIES]
             held = None
-            for i in best_roll[order] * per_direction.shape[1] + order:
-                if gains[i] <= 0:
-                    break
-                held = self.reach_test(views[i])
+            for standoff in distances:  # the standoff first, then g_k's closer views
+                held, seen_held = self._witness(a, region, standoff)
                 if held is not None:
-                    seen_held = seen[i] if held is views[i] else measurable(
-                        surf, held, tc, self.sensor, self.material, region)
                     reach_seen[region] |= seen_held
                     self.witnesses.append(held)
                     break
             if held is None:
                 tries[region[distance[region] < aimed]] += 1
         return sensor_seen, reach_seen
+
+    def _witness(self, anchor: int, region: np.ndarray, standoff_mm: float):
+        """A view of the cone aimed at sample ``anchor`` from ``standoff_mm`` that the arm
+        holds, and what it measures of ``region`` ((m,) bool); (None, None) if none is.
+
+        The cone's views are judged on ``region`` (one ray batch; only those that see the
+        anchor itself), and the best roll of each direction (the arm tries the other rolls
+        itself) goes to the arm, the REACH_TRIES directions that add most in turn.
+        """
+        surf, tc = self.surf, self.tc
+        views = cone_views(surf.points[anchor], surf.normals[anchor], tc, standoff_mm,
+                           fixture_z=surf.fixture_z, cause="uncovered")
+        sees_anchor = measurable_many(surf, views, tc, self.sensor, self.material,
+                                      [anchor])[:, 0]
+        seen = np.zeros((len(views), len(region)), bool)  # judged for those that see it
+        seen[sees_anchor] = measurable_many(surf, [v for v, s in zip(views, sees_anchor) if s],
+                                            tc, self.sensor, self.material, region)
+        gains = seen @ surf.weight[region]
+        per_direction = gains.reshape(len(ROLLS_DEG), -1)
+        best_roll = per_direction.argmax(axis=0)
+        order = np.argsort(-per_direction.max(axis=0))[:REACH_TRIES]
+        for i in best_roll[order] * per_direction.shape[1] + order:
+            if gains[i] <= 0:
+                break
+            held = self.reach_test(views[i])
+            if held is not None:
+                return held, (seen[i] if held is views[i] else measurable(
+                    surf, held, tc, self.sensor, self.material, region))
+        return None, None
 
     def _share(self, mask) -> float:
         expected = self.surf.expected
@@ -293,11 +316,19 @@ class FeedbackLoop:
         if self.require_reach:  # f0 and g_k plan held views; Γ never scans one out of reach
             assert all(self.reach(v).reachable for v in new), "an unreachable view was planned"
         robot_s = self.reach_test.time_s
-        for view, rng in zip(new, self._rng.spawn(len(new))):  # one Γ per viewpoint
-            self.scans.append(measure(self._world, view, self.tc, self.sensor, rng=rng,
-                                      calibration=self.calibration))
-        t1 = time.perf_counter()
         loop = self.settings
+        scans = [measure(self._world, view, self.tc, self.sensor, rng=rng,
+                         calibration=self.calibration)
+                 for view, rng in zip(new, self._rng.spawn(len(new)))]  # one Γ per viewpoint
+        t1 = time.perf_counter()
+        for scan in scans:  # each onto Pc as it stands, in turn (Λ's time)
+            fit = None
+            if loop.align_scans and self.scans:
+                scan, fit = align(self.surf, scan, self.scans, 1.5 * self.surf.spacing_mm,
+                                  self._fused, prior_mm=self.robot.repeatability_mm,
+                                  prior_deg=self.robot.repeatability_deg)
+            self.alignments.append(fit)
+            self.scans.append(scan)
         self.evaluation = evaluate(self.surf, self.measurable, self.scans, self.tc, self.sensor,
                                    self.evaluation, w=loop.w,
                                    sigma_target_mm=loop.sigma_target_mm, graph=self._graph,
@@ -333,7 +364,7 @@ class FeedbackLoop:
                       "robot": self.reach_test.time_s - robot_s},
             unreachable_mm2=float(self.surf.weight[self.unreachable].sum()),
             unreachable_share=self._share(self.unreachable), require_reach=self.require_reach,
-            measured_sigma_mm=ev.measured_sigma_mm,
+            measured_sigma_mm=ev.measured_sigma_mm, change_rms_mm=ev.change_rms_mm,
             truth_rms_mm=None if self._truth is None else fused_rms_vs_truth(
                 self.surf, ev, self._truth, self.part.placement))
         self.records.append(record)

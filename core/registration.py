@@ -96,3 +96,120 @@ def register(points, mesh: trimesh.Trimesh, *, icp: bool = True, voxel_mm: float
         o3d.pipelines.registration.ICPConvergenceCriteria(max_iteration=iterations))
     return Registration(np.asarray(result.transformation), float(result.fitness),
                         float(result.inlier_rmse), method)
+
+
+@dataclasses.dataclass(frozen=True)
+class Alignment:
+    """A scan's rigid correction onto the fused surface of the scans before it.
+
+    Attributes
+    ----------
+    transform : (4, 4) float
+        Applied to the scan's points (base frame, mm); the identity when not aligned.
+    overlap : int
+        Surface samples both measured, that the fit used.
+    rank : int
+        Degrees of freedom the overlap fixes better than the arm's repeatability does (0-6):
+        a plane fixes at most three (its height and two tilts); the others stay as they are.
+    residual_mm : float
+        Weighted RMS height difference on the overlap after the fit.
+    shift_mm : float
+        Largest move of a point of the overlap (mm).
+    """
+
+    transform: np.ndarray
+    overlap: int
+    rank: int
+    residual_mm: float
+    shift_mm: float
+
+
+def align_heights(points: np.ndarray, normals: np.ndarray, height: np.ndarray,
+                  weight: np.ndarray, reference_height: np.ndarray,
+                  reference_weight: np.ndarray, *, prior_mm: float = 0.03,
+                  prior_deg: float = 0.003, min_overlap: int = 30,
+                  max_shift_mm: float = 0.5, iterations: int = 4) -> Alignment:
+    """The small rigid motion that brings one scan's surface onto a reference surface, both
+    given as heights along the normals at the same samples (a point-to-plane step of ICP on
+    the planner's samples, with the matching already done).
+
+    For the overlap's samples p_i (normals n_i), with height difference r_i = h_i − h_ref,i
+    and the small motion (ω, t) about the overlap's centre, r_i ≈ (p_i × n_i)·ω + n_i·t. The
+    estimate is the posterior mode under the arm's pose error: weighted least squares,
+    w_i = 1/(1/W_i + 1/W_ref,i), with a Gaussian prior of σ ``√2·prior_mm`` per axis on t
+    and ``√2·prior_deg`` on ω (two poses' errors between the scan and the reference), and a
+    Tukey re-weighting (c = 4.685 robust σ) so that a region where the two really differ
+    does not tilt the fit. Directions the overlap does not constrain stay at the prior's 0;
+    a bias of the data that only a motion far beyond the arm's error would explain is left
+    as it is rather than fitted. The points then move by −(ω × p + t).
+
+    Parameters
+    ----------
+    points, normals : (n, 3) float
+        The samples (mm, base frame) and their unit normals.
+    height, weight : (n,) float
+        The scan's height along the normal (mm; NaN where it has none) and Σ 1/σ² there.
+    reference_height, reference_weight : (n,) float
+        The same for the reference surface.
+    prior_mm, prior_deg : float
+        The arm's pose repeatability per pose (σ; position per axis, rotation).
+    min_overlap : int
+        Fewer common samples: no correction.
+    max_shift_mm : float
+        A correction that moves a point of the overlap farther than this (along the surface
+        or off it) is not a pose error's: no correction.
+
+    Returns
+    -------
+    Alignment
+
+    Examples
+    --------
+    >>> rng = np.random.default_rng(0)
+    >>> p = np.c_[rng.uniform(-50, 50, (500, 2)), np.zeros(500)]
+    >>> n = np.tile([0.0, 0.0, 1.0], (500, 1))
+    >>> h = 0.04 + 1e-5 * p[:, 0]           # 0.04 mm high and tilted by 1e-5 rad
+    >>> a = align_heights(p, n, h, np.full(500, 1e4), np.zeros(500), np.full(500, 1e4))
+    >>> a.rank, round(a.residual_mm, 4)
+    (3, 0.0)
+    """
+    both = (weight > 0) & (reference_weight > 0) & np.isfinite(height) \
+        & np.isfinite(reference_height)
+    index = np.flatnonzero(both)
+    identity = Alignment(np.eye(4), len(index), 0, float("nan"), 0.0)
+    if len(index) < min_overlap or prior_mm + prior_deg <= 0:
+        return identity
+    p, n = points[index], normals[index]
+    centre = p.mean(axis=0)
+    arm = p - centre
+    jacobian = np.hstack([np.cross(arm, n), n])  # (m, 6): d(height)/d(ω, t)
+    residual = height[index] - reference_height[index]
+    base = 1.0 / (1.0 / weight[index] + 1.0 / reference_weight[index])
+    # the prior's information, two poses' errors: (√2 σ)^-2 per component (0 sigma: fixed)
+    sigma = np.sqrt(2.0) * np.r_[np.full(3, np.radians(prior_deg)), np.full(3, prior_mm)]
+    prior = 1.0 / np.maximum(sigma, 1e-12) ** 2
+    w = base.copy()
+    x = np.zeros(6)
+    for _ in range(iterations):  # IRLS with Tukey's biweight
+        normal = (jacobian * w[:, None]).T @ jacobian + np.diag(prior)
+        x = np.linalg.solve(normal, jacobian.T @ (w * residual))
+        r = (residual - jacobian @ x) * np.sqrt(base)  # in units of the expected spread
+        c = 4.685 * max(1.4826 * float(np.median(np.abs(r))), 1e-12)
+        w = base * np.clip(1 - (r / c) ** 2, 0, None) ** 2
+    # degrees of freedom the data fix better than the prior does
+    scaled = np.linalg.eigvalsh((jacobian * w[:, None]).T @ jacobian / prior[:, None] ** 0.5
+                                / prior[None, :] ** 0.5)
+    rank = int((scaled > 1.0).sum())
+    omega, t = x[:3], x[3:]
+    # the largest move of a point of the overlap, along the surface too
+    shift = float(np.linalg.norm(np.cross(omega, arm) + t, axis=1).max())
+    if rank == 0 or shift > max_shift_mm or not np.isfinite(shift):
+        return identity
+    angle = float(np.linalg.norm(omega))
+    rotation = trimesh.transformations.rotation_matrix(
+        -angle, omega if angle > 0 else [0, 0, 1], centre)
+    transform = rotation.copy()
+    transform[:3, 3] -= t
+    after = residual - jacobian @ x
+    rms = float(np.sqrt((w * after ** 2).sum() / max(w.sum(), 1e-300)))
+    return Alignment(transform, len(index), rank, rms, shift)

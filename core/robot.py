@@ -85,6 +85,12 @@ class RobotSettings:
     wrist_singular_deg: float = setting(
         2.0, "deg", "a pose this close to a wrist singularity (PUMA 560: joint 5 within this of "
         "0; other arms: the Jacobian's smallest singular value under its sine) is unreachable")
+    repeatability_mm: float = setting(
+        0.03, "mm", "the arm's stated pose repeatability, position, as a standard deviation per "
+        "axis (the PUMA 560's ±0.1 mm as 3σ): what the planner assumes when it aligns scans "
+        "and budgets uncertainty (the simulated truth is world.pose_error_mm)")
+    repeatability_deg: float = setting(
+        0.003, "deg", "the arm's stated pose repeatability, rotation, as a standard deviation")
     sensor_box_mm: tuple[float, float] = setting(
         (340.0, 120.0), "mm", "sensor body for the collision check: length along the baseline "
         "x height; it reaches from the camera back to the flange")
@@ -98,6 +104,8 @@ class RobotSettings:
         need(min(self.sensor_box_mm) > 0, "robot.sensor_box_mm must be positive")
         need(self.link_radius_mm >= 0, "robot.link_radius_mm must be zero or positive")
         need(self.pedestal_radius_mm >= 0, "robot.pedestal_radius_mm must be zero or positive")
+        need(self.repeatability_mm >= 0 and self.repeatability_deg >= 0,
+             "robot.repeatability_mm and robot.repeatability_deg must be zero or positive")
         need(self.model != "urdf" or bool(self.urdf.strip()),
              "robot.model = urdf needs the file: --set robot.urdf=PATH")
 

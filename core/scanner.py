@@ -135,6 +135,22 @@ class Scan:
     time_s: float
     column_px: np.ndarray | None = None
 
+    @property
+    def sigma_normal_mm(self) -> np.ndarray:
+        """(n,) float: each point's σ off the surface, along its normal (mm).
+
+        The sensor's σ is along the camera ray; a point moved along the ray by δ leaves the
+        surface by δ·|cos α|, α between the ray and the surface normal (the sensor's own
+        estimate; σ itself where it has none, |cos α| at least 0.2). Λ weights and Δ
+        thins the points by it, since both read deviations along the normal.
+        """
+        if len(self.points) == 0:
+            return np.zeros(0)
+        ray = self.points - sensor_frame(self.viewpoint)[:3, 3]
+        ray /= np.linalg.norm(ray, axis=1, keepdims=True)
+        cos = np.abs(np.einsum("ij,ij->i", ray, self.normals))
+        return self.sigma_mm * np.clip(np.nan_to_num(cos, nan=1.0), 0.2, 1.0)
+
     def counts(self, truth: bool = False) -> dict[str, int]:
         """Pixels per cause: the sensor's verdict, or the simulator's truth."""
         codes = np.bincount((self.true_causes if truth else self.causes).ravel(),

@@ -229,7 +229,8 @@ def test_plan_page_opened_directly_shows_a_finished_plan():
 
 
 def test_plan_page_sensor_only_study_says_so_and_counts_nothing_unreachable():
-    at = opened("plan", {**QUICK, "loop.max_iter": 0})
+    far = {"cell.work_point_mm": (850.0, 0.0), "cell.table_mm": (1600.0, 800.0)}
+    at = opened("plan", {**QUICK, "loop.max_iter": 0, **far})  # the pillar at the far edge
     assert metrics(at)["Unreachable surface"] != "0.0%"
     at.toggle(key="w:loop.require_reach").set_value(False).run()
     no_trouble(at)

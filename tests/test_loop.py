@@ -44,7 +44,9 @@ def test_step_block_shadows_are_found_and_filled(runs):
     first, last = loop.records[0], loop.records[-1]
     assert first.defects["shadow"] > 0
     assert any(v.cause == "shadow" for v in loop.viewpoints)
-    assert last.coverage > first.coverage + 0.02
+    # filled: the measurable area still in holes falls to under half, the coverage grows
+    assert last.hole_area_mm2 < 0.5 * first.hole_area_mm2
+    assert last.coverage > first.coverage
 
 
 def test_pillar_q_falls_below_the_paper_set_point_with_more_coverage(runs):
@@ -107,14 +109,21 @@ def test_glare_on_the_dome_becomes_a_reflection_defect_and_a_view_that_fills_it(
     assert second.covered[spot].mean() > 0.9
 
 
-def test_evaluation_of_a_perfect_plate_has_no_holes_and_sigma_from_the_points():
-    box = trimesh.creation.box((300.0, 200.0, 10.0)).apply_translation([550, 0, -5.0])
+def flat_plate(pose_error_mm: float = 0.0, pose_error_deg: float = 0.0):
+    """A 300 x 200 x 10 mm plate on the table, its world scene and its samples."""
     from core.part import load_part
-    part = load_part(box.export(file_type="stl"), file_type="stl", name="plate")
-    tc = TaskConstraints(resolution_px=(640, 512))
     from core.world import WorldSettings
-    ws = build_world_scene(part, None, WorldSettings(pose_error_mm=0, pose_error_deg=0))
-    surf = surface(part, -10.0)
+
+    box = trimesh.creation.box((300.0, 200.0, 10.0)).apply_translation([550, 0, -5.0])
+    part = load_part(box.export(file_type="stl"), file_type="stl", name="plate")
+    ws = build_world_scene(part, None, WorldSettings(pose_error_mm=pose_error_mm,
+                                                     pose_error_deg=pose_error_deg))
+    return part, ws, surface(part, -10.0)
+
+
+def test_evaluation_of_a_perfect_plate_has_no_holes_and_sigma_from_the_points():
+    part, ws, surf = flat_plate()
+    tc = TaskConstraints(resolution_px=(640, 512))
     top = surf.normals[:, 2] > 0.9
     # the plate's 300 mm along the field's 320 mm side
     scan = measure(ws, looking_at([550.0, 0, 0], [0, 0, -1], 600.0, up=(0, 1, 0)), tc, rng=5)
@@ -157,3 +166,94 @@ def test_table1_carries_the_models_sigma_the_measured_spread_and_the_truth(runs)
         assert 0 < last.truth_rms_mm < last.measured_sigma_mm, name
         row = last.as_dict()
         assert {"sigma_mm", "measured_sigma_mm", "truth_rms_mm"} <= set(row)
+
+
+def test_align_heights_recovers_a_small_rigid_motion_on_a_curved_surface():
+    from core.registration import align_heights
+
+    part, _ = load_sample("glossy_dome")
+    surf = surface(part, None)
+    p, n = surf.points, surf.normals
+    omega, t = np.array([2e-4, -1e-4, 3e-4]), np.array([0.03, -0.02, 0.04])  # rad, mm
+    centre = p.mean(axis=0)
+    height = np.einsum("ij,ij->i", np.cross(omega, p - centre) + t, n)
+    rng = np.random.default_rng(0)
+    noisy = height + rng.normal(0, 0.005, len(p))
+    fit = align_heights(p, n, noisy, np.full(len(p), 4e4), np.zeros(len(p)),
+                        np.full(len(p), 4e4))
+    moved = trimesh.transform_points(p + height[:, None] * n, fit.transform)
+    left = np.einsum("ij,ij->i", moved - p, n)
+    assert fit.rank == 6 and fit.overlap == len(p)
+    assert np.sqrt(np.mean(left ** 2)) < 0.003  # from 0.05 mm down to the noise's share
+    # a patch where the surface really differs does not tilt the fit (Tukey)
+    noisy[p[:, 0] > np.percentile(p[:, 0], 90)] += 0.5
+    robust = align_heights(p, n, noisy, np.full(len(p), 4e4), np.zeros(len(p)),
+                           np.full(len(p), 4e4))
+    moved = trimesh.transform_points(p + height[:, None] * n, robust.transform)
+    assert np.sqrt(np.mean(np.einsum("ij,ij->i", moved - p, n) ** 2)) < 0.005
+    # too little overlap, or a jump no pose error makes: left as it is
+    few = np.zeros(len(p))
+    few[:10] = 1.0
+    assert align_heights(p, n, noisy, few, np.zeros(len(p)), few).rank == 0
+    assert align_heights(p, n, 2.0 * n[:, 2], np.ones(len(p)), np.zeros(len(p)),
+                         np.ones(len(p))).rank == 0  # 2 mm up
+
+
+def test_overlapping_scans_agree_once_aligned_though_the_robot_misplaced_them():
+    from core.evaluator import align, scan_heights
+
+    part, ws, surf = flat_plate(0.15, 0.01)
+    tc = TaskConstraints(resolution_px=(320, 256))
+    a = measure(ws, looking_at([520.0, 0, 0], [0, 0, -1], 600.0, up=(0, 1, 0)), tc, rng=1)
+    b = measure(ws, looking_at([580.0, 20, 0], [0.2, 0, -1], 600.0, up=(0, 1, 0)), tc, rng=2)
+    radius = 1.5 * surf.spacing_mm
+    (wa, ha), wb = scan_heights(surf, a, radius), scan_heights(surf, b, radius)[0]
+    both = (wa > 0) & (wb > 0) & (surf.normals[:, 2] > 0.9)
+    noise = np.sqrt(np.mean(1 / wa[both] + 1 / wb[both]))  # the cells' means differ by this
+
+    def gap(scan):
+        return np.sqrt(np.nanmean((scan_heights(surf, scan, radius)[1] - ha)[both] ** 2))
+
+    moved, fit = align(surf, b, [a], radius)
+    assert fit.rank == 3  # a plane fixes its height and two tilts
+    before, after = gap(b), gap(moved)
+    assert before > 2 * noise  # the robot's error, 0.15 mm and 0.01° per view
+    assert after < 1.3 * noise  # what is left is the noise of the cells' means
+    # the truth agrees: the moved scan lies where the first one does, not off by the pose
+    assert abs(np.nanmedian(scan_heights(surf, moved, radius)[1][both])
+               - np.nanmedian(ha[both])) < 0.01
+
+
+def test_the_view_count_does_not_follow_the_noise_seed():
+    # v_k reads the surface, not the robot's pose offsets between views, so the seed of the
+    # noise and the pose error leaves the plan's size within ±25 % of its median (issue 16)
+    part, world = load_sample("pillar")
+    values = settings.parse_assignments(["tc.resolution_px=320x256"])
+    counts, first = [], set()
+    for seed in (0, 1, 2):
+        loop = FeedbackLoop(part, world, values, seed=seed)
+        loop.run()
+        assert loop.stop["reason"] == "converged" and loop.records[-1].q < 0.025, seed
+        counts.append(len(loop.viewpoints))
+        first.add(tuple(tuple(np.round(v.position, 6)) for v in loop.viewpoints if v.k == 0))
+    assert len(first) == 1  # f0 is the same plan whatever the seed
+    median = np.median(counts)
+    assert all(abs(c - median) <= 0.25 * median for c in counts), counts
+
+
+def test_v_k_reads_scans_that_disagree_not_the_noise_they_agree_within():
+    # the robot misplaces each view by 0.1 mm: unaligned, the re-measured surface moves by
+    # it and v_k says so; aligned onto Pc, what moves it is the points' noise, which v_k
+    # takes out, while the plain RMS change still holds that noise
+    part, world = load_sample("pillar")
+    v = {}
+    for align in ("false", "true"):
+        values = settings.parse_assignments([
+            "tc.resolution_px=320x256", "loop.max_iter=1", "world.pose_error_mm=0.1",
+            f"loop.align_scans={align}"])
+        loop = FeedbackLoop(part, world, values, seed=3)
+        loop.run()
+        v[align] = loop.records[1]
+    assert v["false"].v_mm > 0.03
+    assert v["true"].v_mm < 0.01
+    assert v["true"].change_rms_mm > 2 * v["true"].v_mm
