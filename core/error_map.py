@@ -14,6 +14,9 @@ from core.errors import InputError
 from core.settings import setting
 
 
+COLOURS = ("scale", "go_no_go", "decision")  # the error map's colourings
+
+
 @dataclasses.dataclass(frozen=True)
 class MapSettings:
     """Settings ``map.*`` of Δ: the registration, the density reduction and the tolerance."""
@@ -30,9 +33,13 @@ class MapSettings:
         (0.0,) * 6, "mm", "ICP datum: a box xmin x ymin x zmin x xmax x ymax x zmax in the "
         "part's own frame; ICP fits only points on M inside it (datum alignment, as inspection "
         "software aligns on known-good features); all zeros: best fit over the whole part")
-    colours: str = setting("scale", "", "scale (diverging over ±2 tolerances) or go_no_go "
-                           "(green within tolerance, red proud, blue sunk)",
-                           choices=("scale", "go_no_go"))
+    colours: str = setting("scale", "", "scale (diverging over ±2 tolerances), go_no_go "
+                           "(green within tolerance, red proud, blue sunk) or decision "
+                           "(ISO 14253-1 with U = k·u: green conforming, red not, amber not "
+                           "proven)", choices=COLOURS)
+    coverage_factor: float = setting(
+        2.0, "", "k of the expanded uncertainty U = k·u in the ISO 14253-1 decision rule "
+        "(2: about 95 %)")
 
     def __post_init__(self):
         if not (np.isfinite(self.tolerance_mm) and self.tolerance_mm > 0):
@@ -49,13 +56,19 @@ class MapSettings:
                              "map.datum_mm=0x-200x-50x400x200x200; all zeros for none")
         if self.registration not in ("icp", "robot"):
             raise InputError("map.registration must be icp or robot")
-        if self.colours not in ("scale", "go_no_go"):
-            raise InputError("map.colours must be scale or go_no_go")
+        if self.colours not in COLOURS:
+            raise InputError("map.colours must be scale, go_no_go or decision")
+        if not (np.isfinite(self.coverage_factor) and self.coverage_factor > 0):
+            raise InputError("map.coverage_factor must be a positive number (2 for the usual "
+                             "95 %)")
 
     @property
     def has_datum(self) -> bool:
         """Whether ICP aligns on a datum box rather than on the whole part."""
         return any(v != 0 for v in self.datum_mm)
+
+
+CONFORMING, NOT_PROVEN, NONCONFORMING = 1, 0, -1  # ISO 14253-1's three verdicts
 
 
 @dataclasses.dataclass(frozen=True)
@@ -76,6 +89,11 @@ class ErrorMap:
         ± limit of the Go/No-Go check.
     sigma_mm : (m,) float or None
         Each point's σ where the points were thinned with theirs (:func:`inspect`), else None.
+    u_mm : (m,) float or None
+        Each point's standard uncertainty, the whole budget (:mod:`core.uncertainty`), where
+        one was made, else None.
+    coverage_factor : float
+        k of the expanded uncertainty U = k·u the decision rule uses (2, about 95 %).
     """
 
     points: np.ndarray
@@ -84,12 +102,45 @@ class ErrorMap:
     foot: np.ndarray
     tolerance_mm: float
     sigma_mm: np.ndarray | None = None
+    u_mm: np.ndarray | None = None
+    coverage_factor: float = 2.0
+
+    def decision(self) -> np.ndarray:
+        """(m,) int8: ISO 14253-1's decision per point with the expanded uncertainty
+        U = k·u (k = ``coverage_factor``, 2): CONFORMING (1) where |D| + U ≤ tol,
+        NONCONFORMING (−1) where |D| − U > tol, NOT_PROVEN (0) between; without u, the plain
+        ±tol verdict (1 or −1).
+
+        >>> e = ErrorMap(np.zeros((3, 3)), np.array([0.05, 0.15, 0.4]), np.zeros(3, int),
+        ...              np.zeros((3, 3)), 0.2, u_mm=np.full(3, 0.05))
+        >>> e.decision().tolist()
+        [1, 0, -1]
+        """
+        d = np.abs(self.distance_mm)
+        if self.u_mm is None:
+            return np.where(d <= self.tolerance_mm, CONFORMING, NONCONFORMING).astype(np.int8)
+        expanded = self.coverage_factor * self.u_mm
+        return np.where(d + expanded <= self.tolerance_mm, CONFORMING,
+                        np.where(d - expanded > self.tolerance_mm, NONCONFORMING,
+                                 NOT_PROVEN)).astype(np.int8)
+
+    def decision_shares(self, mask=None) -> dict:
+        """Shares of the points (of ``mask``) conforming, non-conforming and not proven."""
+        verdict = self.decision() if mask is None else self.decision()[mask]
+        n = max(len(verdict), 1)
+        return {"conforming": round(float((verdict == CONFORMING).sum() / n), 5),
+                "nonconforming": round(float((verdict == NONCONFORMING).sum() / n), 5),
+                "not_proven": round(float((verdict == NOT_PROVEN).sum() / n), 5)}
 
     def summary(self) -> dict:
-        """Statistics of the report's ``error_map`` block (mm)."""
+        """Statistics of the report's ``error_map`` block (mm), with ISO 14253-1's decision
+        shares where the map has its uncertainty."""
         d = self.distance_mm
         p5, p50, p95 = np.percentile(d, [5, 50, 95])
-        return {"points": int(len(d)), "mean_mm": round(float(d.mean()), 5),
+        decision = {} if self.u_mm is None else {
+            "decision": {"rule": f"ISO 14253-1, U = {self.coverage_factor:g}u",
+                         **self.decision_shares()}}
+        return {**decision, "points": int(len(d)), "mean_mm": round(float(d.mean()), 5),
                 "std_mm": round(float(d.std()), 5), "min_mm": round(float(d.min()), 5),
                 "max_mm": round(float(d.max()), 5),
                 "rms_mm": round(float(np.sqrt(np.mean(d ** 2))), 5),
@@ -118,15 +169,28 @@ class ErrorMap:
                  "position_mm": np.round(self.points[i], 2).tolist()} for i in chosen]
 
     def regions(self, labels: np.ndarray) -> list[dict]:
-        """Per region of M (a label per triangle): points, mean, RMS, and share in tolerance."""
+        """Per region of M (a label per triangle): points, mean, RMS, the share in tolerance
+        and, with u, ISO 14253-1's shares and the region's verdict: "proven in tolerance"
+        when every point conforms, "proven out of tolerance" when some point does not
+        conform, else "not proven"."""
         region = labels[self.face]
+        verdict = self.decision()
         out = []
         for r in np.unique(region):  # a handful of regions
-            d = self.distance_mm[region == r]
-            out.append({"region": int(r), "points": int(len(d)),
-                        "mean_mm": round(float(d.mean()), 5),
-                        "rms_mm": round(float(np.sqrt(np.mean(d ** 2))), 5),
-                        "within_tolerance": round(float(np.mean(np.abs(d) <= self.tolerance_mm)), 5)})
+            mask = region == r
+            d = self.distance_mm[mask]
+            row = {"region": int(r), "points": int(len(d)),
+                   "mean_mm": round(float(d.mean()), 5),
+                   "rms_mm": round(float(np.sqrt(np.mean(d ** 2))), 5),
+                   "within_tolerance": round(float(np.mean(np.abs(d) <= self.tolerance_mm)),
+                                             5)}
+            if self.u_mm is not None:
+                v = verdict[mask]
+                row.update(self.decision_shares(mask))
+                row["verdict"] = ("proven out of tolerance" if (v == NONCONFORMING).any()
+                                  else "proven in tolerance" if (v == CONFORMING).all()
+                                  else "not proven")
+            out.append(row)
         return out
 
 

@@ -28,6 +28,7 @@ from core.sensor import SensorConfig
 from core.viewpoint import sensor_frame
 
 DEFECTS = ("shadow", "reflection", "inaccuracy", "uncovered")
+ALIGN_POINTS = 100_000  # points of a scan its alignment onto Pc is fitted to, at most
 OFFSET_MM = 2.0  # farther from the CAD surface than any as-built deviation this tool expects
 # the sensor's cause of a lost pixel -> the defect class g_k answers it with
 DEFECT_OF_CAUSE = {SHADOW: "shadow", GRAZING: "shadow", GLARE: "reflection",
@@ -106,6 +107,17 @@ class Evaluation:
         uncertainty.
     change_rms_mm : float
         The plain RMS of the change over the re-measured area (mm), noise and all; at k = 0, σ.
+    disagreement_ratio : (n,) float
+        The scans' disagreement beyond their noise, as a share of it (:func:`scan_disagreement`).
+    disagreement_mm, residual_mm : (n,) float
+        The budget's parts beside the noise: that disagreement times ``height_sigma_mm``, and
+        the calibration's residual along the normal (0 without one), mm.
+    frame_sigma_mm : float
+        The budget's pose part: the pose error of Pc's frame along the normal (mm).
+    u_mm : (n,) float
+        The standard uncertainty of each sample's fused height (mm): the root sum of squares
+        of ``height_sigma_mm``, ``disagreement_mm``, ``residual_mm`` and ``frame_sigma_mm``
+        (inf where uncovered).
     """
 
     covered: np.ndarray
@@ -126,6 +138,11 @@ class Evaluation:
     measured_sigma_mm: float = float("nan")
     height_sigma_mm: np.ndarray | None = None
     change_rms_mm: float = float("nan")
+    disagreement_ratio: np.ndarray | None = None
+    disagreement_mm: np.ndarray | None = None
+    residual_mm: np.ndarray | None = None
+    frame_sigma_mm: float = 0.0
+    u_mm: np.ndarray | None = None
 
     def defect_counts(self) -> dict[str, int]:
         """Holes per defect class, and the inaccurate region as one entry."""
@@ -191,49 +208,67 @@ def cell_sums(surf: Surface, points: np.ndarray, normals: np.ndarray, sigma_mm: 
     return hit, cell, signed_distance(surf, points[hit]), 1.0 / sigma_mm[hit].astype(float) ** 2
 
 
-def scan_heights(surf: Surface, scan: Scan, radius_mm: float, tree=None):
+def scan_heights(surf: Surface, scan: Scan, radius_mm: float, tree=None, stride: int = 1):
     """(n,) float twice: one scan's Σ 1/σ² per sample and its σ-weighted height there (mm
-    along the normal; NaN where it has no point), matched as :func:`cell_sums` does."""
+    along the normal; NaN where it has no point), matched as :func:`cell_sums` does, from
+    every ``stride``-th point."""
     n = len(surf.points)
     if len(scan.points) == 0:
         return np.zeros(n), np.full(n, np.nan)
-    _, cell, height, w = cell_sums(surf, scan.points, scan.normals, scan.sigma_normal_mm, radius_mm,
-                                   tree)
+    _, cell, height, w = cell_sums(surf, scan.points[::stride], scan.normals[::stride],
+                                   scan.sigma_normal_mm[::stride], radius_mm, tree)
     weight = np.bincount(cell, w, minlength=n)
     with np.errstate(invalid="ignore", divide="ignore"):
         return weight, np.bincount(cell, w * height, minlength=n) / weight
 
 
-def contribution(surf: Surface, scan: Scan, radius_mm: float, tree=None) -> np.ndarray:
-    """(6, n) float: one scan's share of the fused surface per sample.
+# the rows of a scan's contribution (:func:`contribution`), summed over scans by fuse
+ROWS = ("mean_inverse_variance", "weight", "weighted_height", "count", "height_sum",
+        "height_squares", "scan_squares", "scans", "residual_squares")
+ROW = {name: i for i, name in enumerate(ROWS)}
 
-    Rows: Σ over the scan's points in the cell of 1/σ² divided by their count (the scan's
-    mean inverse variance there), Σ 1/σ², Σ d/σ²; then, for the measured spread, the count,
-    Σ d and Σ d² (unweighted); d the point's signed distance to M. Points are matched to
-    samples by :func:`cell_sums`.
+
+def contribution(surf: Surface, scan: Scan, radius_mm: float, tree=None) -> np.ndarray:
+    """(len(ROWS), n) float: one scan's share of the fused surface per sample.
+
+    Rows (:data:`ROWS`), over the scan's points in the sample's cell, d a point's signed
+    distance to M and σ its σ along the normal:
+    Σ 1/σ² over their count (the scan's mean inverse variance there), W = Σ 1/σ²,
+    Σ d/σ²; for the measured spread the count, Σ d and Σ d² (unweighted); for the scans'
+    disagreement W·h² (h the scan's own height there, Σ d/σ² / W) and 1 (a scan that has
+    the sample); Σ r², r the calibration's residual along the normal (0 without one).
+    Points are matched to samples by :func:`cell_sums`.
     """
     n = len(surf.points)
-    out = np.zeros((6, n))
+    out = np.zeros((len(ROWS), n))
     if len(scan.points) == 0:
         return out
-    _, cell, height, w = cell_sums(surf, scan.points, scan.normals, scan.sigma_normal_mm, radius_mm,
-                                   tree)
+    hit, cell, height, w = cell_sums(surf, scan.points, scan.normals, scan.sigma_normal_mm,
+                                     radius_mm, tree)
     count = np.bincount(cell, minlength=n)
-    out[1] = np.bincount(cell, w, minlength=n)
-    out[0] = out[1] / np.maximum(count, 1)
-    out[2] = np.bincount(cell, w * height, minlength=n)
-    out[3] = count
-    out[4] = np.bincount(cell, height, minlength=n)
-    out[5] = np.bincount(cell, height ** 2, minlength=n)
+    weight = np.bincount(cell, w, minlength=n)
+    weighted = np.bincount(cell, w * height, minlength=n)
+    has = weight > 0
+    out[ROW["weight"]] = weight
+    out[ROW["mean_inverse_variance"]] = weight / np.maximum(count, 1)
+    out[ROW["weighted_height"]] = weighted
+    out[ROW["count"]] = count
+    out[ROW["height_sum"]] = np.bincount(cell, height, minlength=n)
+    out[ROW["height_squares"]] = np.bincount(cell, height ** 2, minlength=n)
+    out[ROW["scan_squares"], has] = weighted[has] ** 2 / weight[has]
+    out[ROW["scans"]] = has
+    if scan.residual_mm is not None:
+        residual = scan.along_normal(scan.residual_mm)[hit]
+        out[ROW["residual_squares"]] = np.bincount(cell, residual ** 2, minlength=n)
     return out
 
 
 def _totals(surf: Surface, scans: list[Scan], radius_mm: float, cache: dict | None):
-    """(6, n) float: the :func:`contribution` of ``scans`` summed, each computed once and kept
-    in ``cache`` (by the scan's identity)."""
+    """(len(ROWS), n) float: the :func:`contribution` of ``scans`` summed, each computed once
+    and kept in ``cache`` (by the scan's identity)."""
     cache = {} if cache is None else cache
     tree = None
-    total = np.zeros((6, len(surf.points)))
+    total = np.zeros((len(ROWS), len(surf.points)))
     for scan in scans:  # one vectorised pass per scan not seen before
         if id(scan) not in cache:
             tree = tree or scipy.spatial.cKDTree(surf.points)
@@ -242,22 +277,53 @@ def _totals(surf: Surface, scans: list[Scan], radius_mm: float, cache: dict | No
     return total
 
 
-def fuse(surf: Surface, scans: list[Scan], radius_mm: float, cache: dict | None = None):
-    """Per sample: covered, fused σ and σ-weighted height of the points of all scans, the
-    height's own σ as a mean of those points, (Σ 1/σ²)^-1/2, and the sums of the measured
-    spread (count, Σ d, Σ d²; rows of (3, n)).
+@dataclasses.dataclass(frozen=True)
+class Fused:
+    """The fused surface of some scans, per sample (all (n,) float but ``covered``).
+
+    Attributes
+    ----------
+    covered : (n,) bool
+    sigma_mm : the model's σ, (Σ_scans 1/σ_scan²)^-1/2 (inf uncovered)
+    height_mm : σ-weighted mean signed distance of its points to M (NaN uncovered)
+    height_sigma_mm : that mean's σ from the points' noise, (Σ 1/σ²)^-1/2 (inf uncovered)
+    chi2, dof : the scans' disagreement: Σ_s W_s (h_s − h)² over the scans that have the
+        sample, and their number less one
+    residual_mm : RMS of the calibration's residual along the normal over its points
+    spread : (3, n) count, Σ d, Σ d² for the measured spread
+    """
+
+    covered: np.ndarray
+    sigma_mm: np.ndarray
+    height_mm: np.ndarray
+    height_sigma_mm: np.ndarray
+    chi2: np.ndarray
+    dof: np.ndarray
+    residual_mm: np.ndarray
+    spread: np.ndarray
+
+
+def fuse(surf: Surface, scans: list[Scan], radius_mm: float, cache: dict | None = None
+         ) -> Fused:
+    """The fused surface of ``scans`` on the samples of ``surf`` (:class:`Fused`).
 
     A scan's :func:`contribution` is kept in ``cache`` (by the scan's identity), so each scan
     is matched to the samples once however many iterations follow.
     """
-    total = _totals(surf, scans, radius_mm, cache)
-    inv_var, weight_sum, height_sum = total[:3]
-    covered = inv_var > 0
+    t = _totals(surf, scans, radius_mm, cache)
+    weight = t[ROW["weight"]]
+    covered = t[ROW["mean_inverse_variance"]] > 0
     with np.errstate(divide="ignore", invalid="ignore"):
-        sigma = np.where(covered, 1.0 / np.sqrt(inv_var), np.inf)
-        height = np.where(covered, height_sum / weight_sum, np.nan)
-        height_sigma = np.where(covered, 1.0 / np.sqrt(weight_sum), np.inf)
-    return covered, sigma, height, height_sigma, total[3:]
+        sigma = np.where(covered, 1.0 / np.sqrt(t[ROW["mean_inverse_variance"]]), np.inf)
+        height = np.where(covered, t[ROW["weighted_height"]] / weight, np.nan)
+        height_sigma = np.where(covered, 1.0 / np.sqrt(weight), np.inf)
+        chi2 = np.where(covered, t[ROW["scan_squares"]] - t[ROW["weighted_height"]] ** 2
+                        / weight, 0.0)
+        residual = np.where(covered, np.sqrt(t[ROW["residual_squares"]]
+                                             / np.maximum(t[ROW["count"]], 1)), 0.0)
+    return Fused(covered, sigma, height, height_sigma, np.maximum(chi2, 0.0),
+                 np.maximum(t[ROW["scans"]] - 1, 0), residual,
+                 t[[ROW["count"], ROW["height_sum"], ROW["height_squares"]]])
 
 
 def align(surf: Surface, scan: Scan, scans: list[Scan], radius_mm: float,
@@ -273,16 +339,35 @@ def align(surf: Surface, scan: Scan, scans: list[Scan], radius_mm: float,
     (``prior_mm`` per axis, ``prior_deg``) as its prior; the points and normals move with it.
     """
     total = _totals(surf, scans, radius_mm, cache)
-    weight, height = scan_heights(surf, scan, radius_mm)
+    # a 6-parameter fit over thousands of samples needs no more than 100,000 of its points
+    weight, height = scan_heights(surf, scan, radius_mm,
+                                  stride=max(1, len(scan.points) // ALIGN_POINTS))
     with np.errstate(invalid="ignore", divide="ignore"):
-        reference = total[2] / total[1]
-    fit = align_heights(surf.points, surf.normals, height, weight, reference, total[1],
+        reference = total[ROW["weighted_height"]] / total[ROW["weight"]]
+    fit = align_heights(surf.points, surf.normals, height, weight, reference,
+                        total[ROW["weight"]],
                         prior_mm=prior_mm, prior_deg=prior_deg)
     if fit.rank == 0:
         return scan, fit
     normals = scan.normals @ fit.transform[:3, :3].T  # NaN rows stay NaN
     return dataclasses.replace(scan, points=trimesh.transform_points(scan.points, fit.transform),
                                normals=normals), fit
+
+
+def scan_disagreement(fused: Fused, graph) -> np.ndarray:
+    """(n,) float: how far the scans that measured a sample disagree beyond their noise, as
+    a share of that noise (0 where they agree, or where one scan alone has it).
+
+    Where k scans have a sample, their heights h_s (weights W_s = Σ 1/σ²) should scatter
+    about the fused h with χ² = Σ_s W_s (h_s − h)² of k − 1 degrees of freedom. χ² and the
+    degrees of freedom are pooled over the sample and its neighbours in ``graph`` (two
+    sample spacings), and the Birge ratio r = χ²/dof gives the share sqrt(max(r − 1, 0)): the
+    noise times it is the disagreement's standard uncertainty.
+    """
+    near = graph + scipy.sparse.identity(graph.shape[0], format="csr")
+    chi2, dof = near @ fused.chi2, near @ fused.dof
+    ratio = np.divide(chi2, dof, out=np.ones_like(chi2), where=dof > 0)
+    return np.where(fused.covered, np.sqrt(np.maximum(ratio - 1.0, 0.0)), 0.0)
 
 
 def measured_spread(surf: Surface, sums) -> float:
@@ -331,8 +416,8 @@ def hole_causes(surf: Surface, samples: np.ndarray, scans: list[Scan], tc: TaskC
 def evaluate(surf: Surface, measurable: np.ndarray, scans: list[Scan], tc: TaskConstraints,
              sensor: SensorConfig, previous: Evaluation | None = None, *, w: float = 1.0,
              sigma_target_mm: float = 0.1, radius_mm: float | None = None,
-             graph: scipy.sparse.csr_matrix | None = None, cache: dict | None = None
-             ) -> Evaluation:
+             graph: scipy.sparse.csr_matrix | None = None, cache: dict | None = None,
+             frame_sigma_mm: float = 0.0) -> Evaluation:
     """Λ (Eqn 2.14): judge the fused cloud Pc of ``scans`` against M.
 
     Parameters
@@ -357,6 +442,8 @@ def evaluate(surf: Surface, measurable: np.ndarray, scans: list[Scan], tc: TaskC
         :func:`sample_graph`, if already built.
     cache : dict, optional
         Kept between calls, it spares matching a scan's points to the samples again.
+    frame_sigma_mm : float
+        The pose error of Pc's frame along the normal (mm), the pose term of the budget u.
 
     Returns
     -------
@@ -365,7 +452,9 @@ def evaluate(surf: Surface, measurable: np.ndarray, scans: list[Scan], tc: TaskC
     spacing = surf.spacing_mm
     radius = radius_mm or 1.5 * spacing
     graph = graph if graph is not None else sample_graph(surf, 2.0 * spacing)
-    covered, sigma, height, height_sigma, sums = fuse(surf, scans, radius, cache)
+    fused = fuse(surf, scans, radius, cache)
+    covered, sigma, height = fused.covered, fused.sigma_mm, fused.height_mm
+    height_sigma = fused.height_sigma_mm
     wanted = measurable & surf.expected
     missing = wanted & ~covered
 
@@ -425,12 +514,20 @@ def evaluate(surf: Surface, measurable: np.ndarray, scans: list[Scan], tc: TaskC
         raw = float(np.sqrt((area * change[again] ** 2).sum() / area.sum()))
         excess = (area * (change[again] ** 2 - expected[again])).sum() / area.sum()
         v = float(np.sqrt(max(excess, 0.0)))
+    ratio = scan_disagreement(fused, graph)
+    with np.errstate(invalid="ignore"):
+        disagreement = np.where(covered, ratio * height_sigma, 0.0)
+    budget = np.sqrt(height_sigma ** 2 + disagreement ** 2 + fused.residual_mm ** 2
+                     + frame_sigma_mm ** 2)
     return Evaluation(covered, sigma, height, change, holes, inaccurate, defect_points, u, v,
                       float(abs(complex(w * u, v))), table_sigma,
                       int(sum(len(s.points) for s in scans)), measurable_area, hole_area,
                       float(covered_area.sum()),
-                      measured_sigma_mm=measured_spread(surf, sums),
-                      height_sigma_mm=height_sigma, change_rms_mm=raw)
+                      measured_sigma_mm=measured_spread(surf, fused.spread),
+                      height_sigma_mm=height_sigma, change_rms_mm=raw,
+                      disagreement_ratio=ratio, disagreement_mm=disagreement,
+                      residual_mm=fused.residual_mm,
+                      frame_sigma_mm=frame_sigma_mm, u_mm=budget)
 
 
 def point_cloud(scans: list[Scan], voxel_mm: float | None = None) -> o3d.geometry.PointCloud:

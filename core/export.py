@@ -166,11 +166,34 @@ def deviation_colours(distance_mm, tolerance_mm: float, go_no_go: bool = False) 
     return (colormaps["RdBu_r"](scaled)[:, :3] * 255).astype(np.uint8)
 
 
+DECISION_COLOURS = np.array([[214, 39, 40], [255, 170, 0], [44, 160, 44]], np.uint8)
+
+
+def decision_colours(verdict) -> np.ndarray:
+    """(m, 3) uint8 RGB per ISO 14253-1 verdict (m,) of :meth:`ErrorMap.decision`: green
+    conforming (1), amber not proven (0), red non-conforming (−1).
+
+    >>> decision_colours([1, 0, -1]).tolist()
+    [[44, 160, 44], [255, 170, 0], [214, 39, 40]]
+    """
+    return DECISION_COLOURS[np.asarray(verdict, int) + 1]
+
+
+def point_colours(emap, colours: str = "scale") -> np.ndarray:
+    """(m, 3) uint8 RGB of the map's points in ``colours`` (``map.colours``): the scale,
+    Go/No-Go against ± tolerance, or ISO 14253-1's decision (which needs the map's u)."""
+    if colours == "decision":
+        if emap.u_mm is None:
+            raise ValueError("the decision colours need the map's uncertainty u")
+        return decision_colours(emap.decision())
+    return deviation_colours(emap.distance_mm, emap.tolerance_mm, colours == "go_no_go")
+
+
 def render_error_map(path: str | Path, mesh, emap, worst: list[dict],
-                     max_points: int = 400_000, go_no_go: bool = False) -> None:
+                     max_points: int = 400_000, colours: str = "scale") -> None:
     """The paper's Fig 16 as a PNG: M in grey where no data, the points coloured by their
-    deviation with a colour bar in mm (or Go/No-Go against the tolerance), and labels at the
-    worst deviations (PyVista, off-screen)."""
+    deviation with a colour bar in mm (or Go/No-Go against the tolerance, or ISO 14253-1's
+    decision with U = k·u), and labels at the worst deviations (PyVista, off-screen)."""
     import pyvista as pv
 
     tol = emap.tolerance_mm
@@ -179,11 +202,17 @@ def render_error_map(path: str | Path, mesh, emap, worst: list[dict],
     faces = np.hstack([np.full((len(mesh.faces), 1), 3), mesh.faces]).ravel()
     plotter.add_mesh(pv.PolyData(np.asarray(mesh.vertices), faces), color="#c8c8c8")
     cloud = pv.PolyData(emap.points[::step])
-    if go_no_go:
-        cloud["colour"] = deviation_colours(emap.distance_mm[::step], tol, go_no_go=True)
+    legends = {"go_no_go": [[f"within ±{tol:g} mm", "#2ca02c"], ["proud", "#d62728"],
+                            ["sunk", "#1f77b4"]],
+               "decision": [[f"conforming: |d| + {emap.coverage_factor:g}u ≤ {tol:g} mm",
+                             "#2ca02c"], ["not proven", "#ffaa00"],
+                            [f"non-conforming: |d| − {emap.coverage_factor:g}u > {tol:g} mm",
+                             "#d62728"]]}
+    if colours in legends:
+        cloud["colour"] = point_colours(emap, colours)[::step]
         plotter.add_mesh(cloud, scalars="colour", rgb=True, point_size=3)
-        plotter.add_legend([[f"within ±{tol:g} mm", "#2ca02c"], ["proud", "#d62728"],
-                            ["sunk", "#1f77b4"]], bcolor="white", size=(0.2, 0.12))
+        plotter.add_legend(legends[colours], bcolor="white",
+                           size=(0.2, 0.12) if colours == "go_no_go" else (0.36, 0.12))
     else:
         cloud["deviation (mm)"] = emap.distance_mm[::step]
         plotter.add_mesh(cloud, scalars="deviation (mm)", cmap="RdBu_r",
@@ -199,14 +228,19 @@ def render_error_map(path: str | Path, mesh, emap, worst: list[dict],
 
 
 def write_error_map(out_dir: str | Path, mesh, emap, worst: list[dict],
-                    go_no_go: bool = False) -> None:
-    """Write error_map.ply (coloured points with ``distance_mm``), error_map.csv (x, y, z, d)
+                    colours: str = "scale") -> None:
+    """Write error_map.ply (points coloured as ``colours`` says, with ``distance_mm`` and,
+    where the map has its uncertainty, ``u_mm`` and ISO 14253-1's ``decision``: 1
+    conforming, 0 not proven, −1 non-conforming), error_map.csv (x, y, z, d[, u, decision])
     and error_map.png into ``out_dir``."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    write_points(out / "error_map.ply", emap.points,
-                 colors=deviation_colours(emap.distance_mm, emap.tolerance_mm, go_no_go),
-                 distance_mm=emap.distance_mm)
-    np.savetxt(out / "error_map.csv", np.column_stack([emap.points, emap.distance_mm]),
-               fmt="%.4f", delimiter=",", header="x_mm,y_mm,z_mm,d_mm", comments="")
-    render_error_map(out / "error_map.png", mesh, emap, worst, go_no_go=go_no_go)
+    extra = {} if emap.u_mm is None else {"u_mm": emap.u_mm, "decision": emap.decision()}
+    write_points(out / "error_map.ply", emap.points, colors=point_colours(emap, colours),
+                 distance_mm=emap.distance_mm, **extra)
+    header = "x_mm,y_mm,z_mm,d_mm" + ("" if emap.u_mm is None else ",u_mm,decision")
+    columns = [emap.points, emap.distance_mm, *extra.values()]
+    np.savetxt(out / "error_map.csv", np.column_stack(columns),
+               fmt=["%.4f"] * (4 + (emap.u_mm is not None)) + ["%d"] * (emap.u_mm is not None),
+               delimiter=",", header=header, comments="")
+    render_error_map(out / "error_map.png", mesh, emap, worst, colours=colours)

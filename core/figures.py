@@ -236,13 +236,23 @@ def preview_figure(mesh, scan, fov_mm) -> go.Figure:
     return _scene_layout(go.Figure(traces), 520)
 
 
-def error_map_figure(mesh, emap, tolerance_mm: float, go_no_go: bool = False,
+def error_map_figure(mesh, emap, tolerance_mm: float, colours: str = "scale",
                      worst=None, max_points: int = 150_000) -> go.Figure:
     """E (Eqn 2.16) in 3D: M in grey where there is no data, each point coloured by its
-    deviation over ±2 tolerances (RdBu, red proud) or Go/No-Go, worst spots labelled. mm."""
+    deviation over ±2 tolerances (RdBu, red proud), Go/No-Go or ISO 14253-1's decision
+    (``colours`` as ``map.colours``), worst spots labelled. mm."""
     d = emap.distance_mm
     traces = [_mesh_trace(mesh, "M (grey: no data)", "#bdbdbd")]
-    if go_no_go:
+    if colours == "decision":
+        k = emap.coverage_factor
+        traces.append(points_trace(
+            emap.points, emap.decision(), f"points (ISO 14253-1, U = {k:g}u)", max_points,
+            1.6, colorscale=[[0, "#d62728"], [0.33, "#d62728"], [0.33, "#ffaa00"],
+                             [0.67, "#ffaa00"], [0.67, "#2ca02c"], [1, "#2ca02c"]],
+            cmin=-1.5, cmax=1.5, showscale=True,
+            colorbar={"title": "", "tickvals": [-1, 0, 1], "len": 0.5,
+                      "ticktext": ["non-conforming", "not proven", "conforming"]}))
+    elif colours == "go_no_go":
         state = np.sign(d) * (np.abs(d) > tolerance_mm)  # -1 sunk, 0 within, +1 proud
         traces.append(points_trace(
             emap.points, state, f"points (Go/No-Go ±{tolerance_mm:g} mm)", max_points, 1.6,

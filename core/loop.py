@@ -12,6 +12,7 @@ import math
 import time
 
 import numpy as np
+import trimesh
 
 from core import settings as registry
 from core.error_map import fused_rms_vs_truth
@@ -27,6 +28,7 @@ from core.planning.reachable import ReachTest
 from core.robot import Reach
 from core.scanner import build_world_scene, measure
 from core.settings import setting
+from core.uncertainty import consensus, pose_sigma_mm
 
 ANCHORS = 120  # cones of candidate views the measurable surface is predicted from
 REACH_TRIES = 12  # directions of each cone tried on the arm, best first
@@ -188,9 +190,36 @@ class FeedbackLoop:
         return [v for v in self.viewpoints[:len(self.scans)] if v.k <= k]
 
     def cloud_at(self, k: int) -> np.ndarray:
-        """(n, 3) float: Pc as it stood at iteration ``k`` (mm, base frame)."""
+        """(n, 3) float: Pc as it stood at iteration ``k`` (mm, base frame), in the frame of
+        the scans' mean pose (:meth:`frame_at`)."""
         scans = [s for s in self.scans if s.viewpoint.k <= k]
-        return np.concatenate([s.points for s in scans]) if scans else np.zeros((0, 3))
+        if not scans:
+            return np.zeros((0, 3))
+        return trimesh.transform_points(np.concatenate([s.points for s in scans]),
+                                        self.frame_at(k))
+
+    @property
+    def pose_sigma_mm(self) -> float:
+        """σ (mm) of one pose of the arm seen along a surface normal, from its stated
+        repeatability (:func:`core.uncertainty.pose_sigma_mm`)."""
+        return pose_sigma_mm(self.robot.repeatability_mm, self.robot.repeatability_deg,
+                             self.tc.standoff_mm)
+
+    def frame_at(self, k: int) -> np.ndarray:
+        """(4, 4) float: the correction that puts the aligned scans of iteration ``k`` in the
+        frame of their mean pose (:func:`core.uncertainty.consensus`); the identity when the
+        scans are not aligned."""
+        fits = [f for f, s in zip(self.alignments, self.scans) if s.viewpoint.k <= k]
+        if not self.settings.align_scans:
+            return np.eye(4)
+        return consensus([None if f is None or f.rank == 0 else f.transform for f in fits])
+
+    def frame_sigma_at(self, k: int) -> float:
+        """The pose error of :meth:`cloud_at`'s frame along the normal (mm): one pose's over
+        the root of the scans' count when they are aligned, one pose's when not."""
+        n = sum(s.viewpoint.k <= k for s in self.scans)
+        return self.pose_sigma_mm / math.sqrt(max(n, 1)) if self.settings.align_scans \
+            else self.pose_sigma_mm
 
     def sigma_at(self, k: int) -> np.ndarray:
         """(n,) float: the σ of each point of :meth:`cloud_at` ``k`` along the surface normal
@@ -332,7 +361,7 @@ class FeedbackLoop:
         self.evaluation = evaluate(self.surf, self.measurable, self.scans, self.tc, self.sensor,
                                    self.evaluation, w=loop.w,
                                    sigma_target_mm=loop.sigma_target_mm, graph=self._graph,
-                                   cache=self._fused)
+                                   cache=self._fused, frame_sigma_mm=self.pose_sigma_mm)
         t2 = time.perf_counter()
         ev = self.evaluation
         self.evaluations.append(ev)

@@ -7,6 +7,8 @@ the report dict of DESIGN.md (writing the plan's files only when given a folder)
 
 from __future__ import annotations
 
+import dataclasses
+
 import time
 from pathlib import Path
 
@@ -122,27 +124,45 @@ def loop_report(loop, world, out=None, progress=None, map_settings=None) -> dict
     return report
 
 
+def measured_map(loop, map_settings):
+    """Δ of the loop's finished Pc with its uncertainty: (registration, the ErrorMap with u
+    and the decision rule's coverage factor, outliers dropped, the budget's parts per point
+    (:func:`core.uncertainty.map_budget`))."""
+    from core import uncertainty
+    from core.error_map import inspect
+
+    k = len(loop.records)
+    registration, emap, outliers = inspect(loop.surf.mesh, loop.cloud_at(k), map_settings,
+                                           loop.part.placement, loop.sigma_at(k))
+    budget = uncertainty.map_budget(emap, loop.surf, loop.evaluation, loop.frame_sigma_at(k))
+    emap = dataclasses.replace(emap, u_mm=budget["u"],
+                               coverage_factor=map_settings.coverage_factor)
+    return registration, emap, outliers, budget
+
+
 def error_map_block(loop, world, map_settings, out=None) -> dict:
     """Δ of the loop's Pc and the report block (with the truth where known); the error map's
     files go to ``out`` unless it is None."""
-    from core.error_map import inspect, rms_vs_truth
+    from core import uncertainty
+    from core.error_map import rms_vs_truth
     from core.export import write_error_map
     from core.planning.patches import segment
 
     mesh = loop.surf.mesh
-    k = len(loop.records)
-    registration, emap, outliers = inspect(mesh, loop.cloud_at(k), map_settings,
-                                           loop.part.placement, loop.sigma_at(k))
+    registration, emap, outliers, budget = measured_map(loop, map_settings)
     worst = emap.worst()
     if out is not None:
-        write_error_map(out, mesh, emap, worst, go_no_go=map_settings.colours == "go_no_go")
+        write_error_map(out, mesh, emap, worst, colours=map_settings.colours)
     labels = np.zeros(len(mesh.faces), int)
     for r, faces in enumerate(segment(mesh, loop.plan.patch_angle_deg)):
         labels[faces] = r
     truth = None
-    if world is not None:  # the simulated truth, to say how right the map is
+    check = {"uncertainty": uncertainty.summary(budget)}
+    if world is not None:  # the simulated truth, to say how right the map and its u are
         truth = round(rms_vs_truth(emap, world, loop.part.placement), 5)
-    return {**emap.summary(), "rms_vs_truth_mm": truth, "outliers": outliers,
+        check["uncertainty"]["against_truth"] = uncertainty.validate(
+            emap, budget["u"], world, loop.part.placement)
+    return {**emap.summary(), "rms_vs_truth_mm": truth, "outliers": outliers, **check,
             "histogram": emap.histogram(), "worst": worst,
             "regions": emap.regions(labels),
             "registration": {"method": registration.method,

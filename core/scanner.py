@@ -119,6 +119,9 @@ class Scan:
     column_px : (n,) float or None
         The decoded projector column x_p of each point (px), after the calibration's phase
         correction if there is one: the sensor's raw measurement.
+    residual_mm : (n,) float or None
+        The calibration's RMS residual at each point's pixel (mm, along the ray; its fit over
+        the reference planes); None without a calibration.
     """
 
     viewpoint: Viewpoint
@@ -134,6 +137,18 @@ class Scan:
     white_image: np.ndarray | None
     time_s: float
     column_px: np.ndarray | None = None
+    residual_mm: np.ndarray | None = None
+
+    def along_normal(self, values: np.ndarray) -> np.ndarray:
+        """(n,) float: ``values`` (n,) along the camera rays (mm) seen off the surface: times
+        |cos α|, α between the ray and the sensor's normal estimate (1 where it has none;
+        at least 0.2)."""
+        if len(self.points) == 0:
+            return np.zeros(0)
+        ray = self.points - sensor_frame(self.viewpoint)[:3, 3]
+        ray /= np.linalg.norm(ray, axis=1, keepdims=True)
+        cos = np.abs(np.einsum("ij,ij->i", ray, self.normals))
+        return values * np.clip(np.nan_to_num(cos, nan=1.0), 0.2, 1.0)
 
     @property
     def sigma_normal_mm(self) -> np.ndarray:
@@ -144,12 +159,7 @@ class Scan:
         estimate; σ itself where it has none, |cos α| at least 0.2). Λ weights and Δ
         thins the points by it, since both read deviations along the normal.
         """
-        if len(self.points) == 0:
-            return np.zeros(0)
-        ray = self.points - sensor_frame(self.viewpoint)[:3, 3]
-        ray /= np.linalg.norm(ray, axis=1, keepdims=True)
-        cos = np.abs(np.einsum("ij,ij->i", ray, self.normals))
-        return self.sigma_mm * np.clip(np.nan_to_num(cos, nan=1.0), 0.2, 1.0)
+        return self.along_normal(self.sigma_mm)
 
     def counts(self, truth: bool = False) -> dict[str, int]:
         """Pixels per cause: the sensor's verdict, or the simulator's truth."""
@@ -276,7 +286,9 @@ def measure(ws: WorldScene, viewpoint: Viewpoint, tc: TaskConstraints,
     return Scan(viewpoint, seen["points"].take(valid, axis=0), seen["sigma_mm"].take(valid),
                 seen["modulation_dn"].take(valid), est_normals.take(flat, axis=0),
                 pixels.take(valid), causes.reshape(shape), true_causes.reshape(shape), true_pose,
-                *images, time.perf_counter() - start, seen["column"].take(valid))
+                *images, time.perf_counter() - start, seen["column"].take(valid),
+                None if calibration is None
+                else calibration.residual_mm.ravel()[pixels.take(valid)].astype(float))
 
 
 def white_frame(ws: WorldScene, viewpoint: Viewpoint, tc: TaskConstraints,

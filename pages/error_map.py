@@ -11,13 +11,13 @@ import numpy as np
 import pandas as pd
 import streamlit as st
 
-from core import settings
-from core.error_map import inspect, rms_vs_truth
+from core import settings, uncertainty
+from core.error_map import rms_vs_truth
 from core.errors import InputError
 from core.figures import error_map_figure, histogram_figure
 from core.planning.patches import segment
 from core.program import program_csv, robot_program
-from core.report import loop_report
+from core.report import loop_report, measured_map
 from pages import common
 
 st.title("Error map E = Δ(M, Pc)")
@@ -69,16 +69,20 @@ values = common.values()
 map_settings = settings.build("map", values)
 tolerance = st.slider("Tolerance ± (mm)", 0.02, 1.0, float(map_settings.tolerance_mm), 0.01,
                       key="tolerance")
-go_no_go = st.toggle("Go/No-Go colours", value=map_settings.colours == "go_no_go",
-                     key="go_no_go")
+COLOURING = {"scale": "Deviation scale", "go_no_go": "Go/No-Go (± tolerance)",
+             "decision": "ISO 14253-1 decision (with u)"}
+colours = st.radio("Colours", list(COLOURING), format_func=COLOURING.get, horizontal=True,
+                   index=list(COLOURING).index(map_settings.colours), key="colours",
+                   help="The decision rule: conforming where |d| + k·u ≤ tolerance, "
+                        "non-conforming where |d| − k·u > tolerance, not proven between "
+                        f"(k = map.coverage_factor = {map_settings.coverage_factor:g})")
 params = (map_settings.registration, map_settings.datum_mm, map_settings.voxel_mm,
-          map_settings.outlier_mm, len(loop.records))  # a session's plan may step on
+          map_settings.outlier_mm, map_settings.coverage_factor,
+          len(loop.records))  # a session's plan may step on
 try:
-    with st.spinner("Δ: registering Pc onto M, thinning it, distances to M..."):
-        reg, base, outliers = common.memo(
-            loop, ("emap", params),
-            lambda: inspect(loop.surf.mesh, loop.cloud_at(len(loop.records)), map_settings,
-                            loop.part.placement, loop.sigma_at(len(loop.records))))
+    with st.spinner("Δ: registering Pc onto M, thinning it, distances to M, its u..."):
+        reg, base, outliers, budget = common.memo(
+            loop, ("emap", params), lambda: measured_map(loop, map_settings))
 except InputError as exc:
     st.error(str(exc))
     st.stop()
@@ -96,14 +100,38 @@ if world is not None and loop.part.name == part.name:
     stats[5].metric("RMS vs truth (mm)", f"{truth:.4f}",
                     help="against the simulated world's own deviation, which the planner and Δ "
                          "never see: how right the map is")
+decided = emap.decision_shares()
+shares = st.columns(6)
+shares[0].metric("RMS u (mm)", f"{uncertainty.summary(budget)['rms_u_mm']:.4f}",
+                 help="each point's standard uncertainty: fringe noise, the scans' "
+                      "disagreement beyond it, the calibration's residual and the robot's "
+                      "pose error of Pc's frame, combined (RMS over the points)")
+shares[1].metric("Conforming", f"{decided['conforming']:.1%}",
+                 help=f"|d| + {emap.coverage_factor:g}u ≤ {tolerance:g} mm (ISO 14253-1)")
+shares[2].metric("Not proven", f"{decided['not_proven']:.1%}",
+                 help="the uncertainty straddles the tolerance: neither proven in nor out")
+shares[3].metric("Non-conforming", f"{decided['nonconforming']:.1%}",
+                 help=f"|d| − {emap.coverage_factor:g}u > {tolerance:g} mm")
+parts = uncertainty.summary(budget)["parts_rms_mm"]
+shares[4].metric("u: noise / scans (mm)", f"{parts['noise']:.3f} / {parts['disagreement']:.3f}")
+shares[5].metric("u: pose / calibration (mm)",
+                 f"{parts['pose']:.3f} / {parts['calibration']:.3f}")
+if world is not None and loop.part.name == part.name:
+    check = uncertainty.validate(emap, emap.u_mm, world, loop.part.placement)
+    st.caption(f"Against the simulated truth: {check['within_2u']:.1%} of the points lie "
+               f"within 2u of it (95 % if u is right), and the map's RMS error is "
+               f"{check['rms_error_over_rms_u']:.2f}× the RMS of u.")
 
 left, right = st.columns([3, 2])
 with left:
-    st.plotly_chart(error_map_figure(loop.surf.mesh, emap, tolerance, go_no_go, worst),
+    st.plotly_chart(error_map_figure(loop.surf.mesh, emap, tolerance, colours, worst),
                     key="error_3d")
-    st.caption("Grey: CAD surface with no data. " + (
-        f"Green within ±{tolerance:g} mm, red proud, blue sunk." if go_no_go else
-        f"Red stands proud of M, blue sunk; the scale spans ±{2 * tolerance:g} mm."))
+    st.caption("Grey: CAD surface with no data. " + {
+        "go_no_go": f"Green within ±{tolerance:g} mm, red proud, blue sunk.",
+        "decision": f"Green proven in ±{tolerance:g} mm, red proven out, amber not proven "
+                    f"(U = {emap.coverage_factor:g}u straddles the limit).",
+        "scale": f"Red stands proud of M, blue sunk; the scale spans ±{2 * tolerance:g} mm."
+    }[colours])
 with right:
     st.plotly_chart(histogram_figure(emap.histogram(), tolerance), key="histogram")
     st.markdown(f"min **{summary['min_mm']:+.4f}**, 5 % **{summary['p5_mm']:+.4f}**, median "
@@ -126,14 +154,14 @@ for r, faces in enumerate(common.memo(loop, ("patches", loop.plan.patch_angle_de
                                       lambda: segment(loop.surf.mesh,
                                                       loop.plan.patch_angle_deg))):
     labels[faces] = r
-st.markdown("**Per region** (M's normal patches, as on the Part page)")
+st.markdown("**Per region** (M's normal patches, as on the Part page), with ISO 14253-1's "
+            "verdict: proven in tolerance only where every point conforms")
 st.dataframe(pd.DataFrame(emap.regions(labels)), hide_index=True, key="regions")
 
 
 def files() -> dict:
     """The plan's files as the command line writes them, with this page's Δ settings."""
-    chosen = dataclasses.replace(map_settings, tolerance_mm=tolerance,
-                                 colours="go_no_go" if go_no_go else "scale")
+    chosen = dataclasses.replace(map_settings, tolerance_mm=tolerance, colours=colours)
     with tempfile.TemporaryDirectory() as folder:
         loop_report(loop, world if loop.part.name == part.name else None, folder,
                     map_settings=chosen)
@@ -141,7 +169,7 @@ def files() -> dict:
 
 
 st.subheader("Downloads")
-wanted = (id(loop), params, tolerance, go_no_go)
+wanted = (id(loop), params, tolerance, colours)
 if st.button("Prepare the files (report.json, Table 1, the map as PLY, CSV and PNG)",
              key="prepare"):
     with st.spinner("Writing the report and the coloured cloud, rendering the map..."):

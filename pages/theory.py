@@ -81,8 +81,11 @@ try:
                     "<" if r.q < loop.settings.q_tol else r"\geq", loop.settings.q_tol))
         st.markdown(f"u_k = {r.u:.4f}: the hole area over the area some viewpoint could "
                     f"measure ({r.hole_area_mm2:,.0f} mm² of holes); v_k = {r.v_mm:.4f} mm: "
-                    "how far the fused surface moved where new scans re-measured it (σ at "
-                    f"k = 0); σ = {r.sigma_mm:.4f} mm over the covered area. "
+                    "how far the fused surface moved where new scans re-measured it, beyond "
+                    "what the points' noise moves it (the plain RMS change, noise and all, "
+                    f"was {r.change_rms_mm:.4f} mm; σ at k = 0); σ = {r.sigma_mm:.4f} mm over "
+                    "the covered area. Each scan is aligned onto Pc before it joins it, so "
+                    "the robot's pose error between views does not count as change. "
                     + ("(From the shared finished plan of this part and settings.)" if shared
                        else "(From this session's plan.)"))
 except InputError as exc:
@@ -94,3 +97,9 @@ st.header("The error map Δ (Eqn 2.15-2.16)")
 st.latex(r"E = \{[p_i, D(p_i, M)]\},\quad D(p_i, M) = \min_j d(p_i, T_j)")
 st.markdown("Each measured point's signed distance to the closest triangle of M, positive "
             "where the surface stands proud. The Error map page draws it.")
+st.markdown("Each point carries a standard uncertainty u: the fringe noise along the normal, "
+            "the overlapping scans' disagreement beyond it, the calibration's residual and "
+            "the robot's pose error of Pc's frame. Conformance follows ISO 14253-1 with "
+            "U = k·u:")
+st.latex(r"|D| + U \le \mathrm{tol}\ 	ext{conforming},\qquad |D| - U > \mathrm{tol}\ "
+         r"	ext{non-conforming},\qquad 	ext{else not proven}")

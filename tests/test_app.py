@@ -296,8 +296,13 @@ def test_error_map_page_renders_and_follows_the_tolerance():
     within = float(shown["Within ±0.2 mm"].rstrip("%"))
     at.slider(key="tolerance").set_value(0.5).run()
     assert float(metrics(at)["Within ±0.5 mm"].rstrip("%")) > within
-    at.toggle(key="go_no_go").set_value(True).run()
+    at.radio(key="colours").set_value("decision").run()
     no_trouble(at)
+    shown = metrics(at)  # ISO 14253-1's three shares add up, and u is shown
+    assert sum(float(shown[m].rstrip("%")) for m in ("Conforming", "Not proven",
+                                                      "Non-conforming")) == pytest.approx(100,
+                                                                                          abs=0.2)
+    assert 0 < float(shown["RMS u (mm)"]) < 0.2
     at.button(key="prepare").click().run()
     no_trouble(at)
     buttons = {b.proto.label for b in at.get("download_button")}
@@ -305,6 +310,8 @@ def test_error_map_page_renders_and_follows_the_tolerance():
                        "error_map.csv", "error_map.png"}
     report = json.loads(at.session_state["map_files"][1]["report.json"])
     assert report["error_map"]["tolerance_mm"] == 0.5  # the page's tolerance, not the default
+    assert report["error_map"]["decision"]["conforming"] == pytest.approx(
+        float(metrics(at)["Conforming"].rstrip("%")) / 100, abs=5e-4)
     assert report["error_map"]["within_tolerance"] == pytest.approx(
         float(metrics(at)["Within ±0.5 mm"].rstrip("%")) / 100, abs=5e-4)
     assert all("reachable" in v for v in report["viewpoints"])

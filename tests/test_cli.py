@@ -173,6 +173,19 @@ def test_plan_writes_report_table1_and_viewpoints_and_repeats_with_a_seed(tmp_pa
     assert block["points"] > 1000 and block["rms_vs_truth_mm"] is not None
     for name in ("error_map.ply", "error_map.png", "error_map.csv"):
         assert (tmp_path / "0" / name).stat().st_size > 1000
+    # u per point, its parts and its check against the truth; ISO 14253-1's shares
+    budget = block["uncertainty"]
+    assert 0 < budget["rms_u_mm"] < 0.3 and set(budget["parts_rms_mm"]) == {
+        "noise", "disagreement", "calibration", "pose"}
+    assert 0.5 < budget["against_truth"]["within_2u"] <= 1.0
+    decision = block["decision"]
+    assert decision["rule"] == "ISO 14253-1, U = 2u"
+    assert sum(decision[k] for k in ("conforming", "nonconforming", "not_proven")) == \
+        pytest.approx(1.0, abs=1e-4)
+    assert all("verdict" in r for r in block["regions"])
+    csv = (tmp_path / "0" / "error_map.csv").read_text().splitlines()
+    assert csv[0] == "x_mm,y_mm,z_mm,d_mm,u_mm,decision" and len(csv) == block["points"] + 1
+    assert set(int(line.rsplit(",", 1)[1]) for line in csv[1:]) <= {-1, 0, 1}
     table = (tmp_path / "0" / "table1.csv").read_text().splitlines()
     assert table[0].startswith("k,sigma_mm,measured_sigma_mm,truth_rms_mm,time_s,points,Q")
     last = dict(zip(table[0].split(","), table[-1].split(",")))  # the pillar has a truth
@@ -213,6 +226,9 @@ def test_plan_writes_report_table1_and_viewpoints_and_repeats_with_a_seed(tmp_pa
      "keep-out radius"),
     (("pillar", "--set", "loop.require_reach=maybe"), "true or false"),
     (("pillar", "--place", "nothere.toml"), "does not exist"),
+    (("pillar", "--set", "map.coverage_factor=0"), "map.coverage_factor"),
+    (("pillar", "--set", "map.tolerance_mm=-0.1"), "map.tolerance_mm"),
+    (("pillar", "--set", "map.colours=rainbow"), "map.colours"),
 ])
 def test_plan_bad_input_exits_2_with_one_error_line(args, message):
     result = run("plan", *args, "--quiet")
