@@ -8,7 +8,6 @@ the report dict of DESIGN.md (writing the plan's files only when given a folder)
 from __future__ import annotations
 
 import dataclasses
-
 import time
 from pathlib import Path
 
