@@ -1,5 +1,5 @@
 """Command line: ``python -m core parts | config | part | views | scan | place | plan | sweep |
-calibrate``.
+calibrate | experiment``.
 
 Exit 0 on success; exit 2 on bad input with one line on stderr starting ``error:``.
 """
@@ -78,6 +78,21 @@ def _parser() -> argparse.ArgumentParser:
     sweep.add_argument("--workers", type=int, metavar="N",
                        help="the LocalCluster's worker processes (default: one per core)")
     _common_options(sweep, out_default="out/sweep")
+
+    experiment = commands.add_parser(
+        "experiment", help="the paper's own experiments on its flat two-tone plate: fig9, "
+        "fig10 or table1; writes DIR/NAME.csv, NAME.png and NAME.json")
+    experiment.add_argument("name", help="fig9, fig10 or table1")
+    experiment.add_argument("--shots", type=int, default=8,
+                            help="fig10: the shots averaged against one (M)")
+    experiment.add_argument("--resolution", metavar="WxH",
+                            help="camera resolution (tc.resolution_px)")
+    experiment.add_argument("--set", action="append", default=[], metavar="key=value",
+                            help="any setting by its dotted name (`python -m core config`)")
+    experiment.add_argument("--config", metavar="FILE", help="a TOML file of settings")
+    experiment.add_argument("--seed", type=int, default=0, help="seed of the simulated noise")
+    experiment.add_argument("--out", metavar="DIR", help="output folder (default out/experiments)")
+    experiment.add_argument("--quiet", action="store_true", help="no progress lines")
 
     calibrate = commands.add_parser(
         "calibrate", help="calibrate the sensor: checkerboard camera calibration and the "
@@ -365,6 +380,47 @@ def _scan(args) -> None:
               f"{scan.time_s:.2f} s -> {out}", file=sys.stderr)
 
 
+def _experiment(args) -> None:
+    from core import experiments
+
+    values = _settings(args)
+    if args.name not in experiments.EXPERIMENTS:
+        raise InputError(f"no experiment {args.name!r}: choose one of "
+                         f"{', '.join(experiments.EXPERIMENTS)}")
+    out = Path(args.out or Path("out") / "experiments")
+    _writable_folder(out)
+    if not args.quiet:
+        print(f"experiment {args.name}: {experiments.EXPERIMENTS[args.name]} ...",
+              file=sys.stderr)
+
+    def progress(record):
+        if not args.quiet:
+            print(f"  k={record.k}: {record.viewpoints} viewpoints, σ {record.sigma_mm:.4f} mm "
+                  f"(measured {record.measured_sigma_mm:.4f}), Q {record.q:.4f}",
+                  file=sys.stderr)
+
+    result = experiments.run(args.name, values, args.seed, args.shots, progress)
+    (out / f"{args.name}.csv").write_text(experiments.csv_text(result))
+    (out / f"{args.name}.png").write_bytes(experiments.experiment_png(result))
+    (out / f"{args.name}.json").write_text(json.dumps(
+        {"experiment": args.name, "title": experiments.EXPERIMENTS[args.name],
+         "seed": args.seed, "summary": result.summary}, indent=2))
+    for case, figures in result.summary.items():
+        print(f"{case}: " + ", ".join(f"{k} {v}" for k, v in figures.items()))
+    if not args.quiet:
+        print(f"  -> {out / args.name}.csv, .png, .json", file=sys.stderr)
+
+
+def _writable_folder(out: Path) -> None:
+    """Make the output folder ``out``, or say in one line why it cannot be."""
+    if out.exists() and not out.is_dir():
+        raise InputError(f"--out {out} is a file, not a folder; name a folder")
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise InputError(f"cannot make the output folder {out}: {exc.strerror}") from None
+
+
 def _run(args) -> None:
     if args.command == "parts":
         from core.samples import parts_table
@@ -384,6 +440,8 @@ def _run(args) -> None:
         _sweep(args)
     elif args.command == "calibrate":
         _calibrate(args)
+    elif args.command == "experiment":
+        _experiment(args)
     elif args.command == "part":
         from core.samples import resolve_part
         part, _ = resolve_part(args.part, args.units)

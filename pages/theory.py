@@ -2,9 +2,10 @@
 
 import math
 
+import pandas as pd
 import streamlit as st
 
-from core import settings
+from core import experiments, settings
 from core.errors import InputError
 from pages import common
 
@@ -101,5 +102,34 @@ st.markdown("Each point carries a standard uncertainty u: the fringe noise along
             "the overlapping scans' disagreement beyond it, the calibration's residual and "
             "the robot's pose error of Pc's frame. Conformance follows ISO 14253-1 with "
             "U = k·u:")
-st.latex(r"|D| + U \le \mathrm{tol}\ 	ext{conforming},\qquad |D| - U > \mathrm{tol}\ "
-         r"	ext{non-conforming},\qquad 	ext{else not proven}")
+st.latex(r"|D| + U \le \mathrm{tol}\ \text{conforming},\qquad |D| - U > \mathrm{tol}\ "
+         r"\text{non-conforming},\qquad \text{else not proven}")
+
+st.header("The paper's experiments, like for like (section 3)")
+st.markdown("On the paper's flat plate with dark and light paint (the two-tone plate), at "
+            "this session's settings: Fig 9 (deviation against image column in the low- and "
+            "the high-contrast paint), Fig 10 (one shot against the mean of M shots, at the "
+            "standoff and closer) and Table 1 (the feedback run beside the paper's ten rows). "
+            "`python -m core experiment NAME` writes the same CSV and PNG.")
+chosen = st.radio("Experiment", list(experiments.EXPERIMENTS), horizontal=True,
+                  format_func=lambda n: experiments.EXPERIMENTS[n], key="experiment")
+wanted = (chosen, tuple(sorted((k, str(v)) for k, v in values.items())))
+if st.button("Run it", key="run_experiment"):
+    with st.status(f"{experiments.EXPERIMENTS[chosen]} ...", expanded=False) as status:
+        try:
+            result = experiments.run(chosen, values, progress=lambda r: status.write(
+                f"k = {r.k}: {r.viewpoints} viewpoints, Q {r.q:.4f}"))
+            st.session_state["experiment_result"] = wanted, result, \
+                experiments.experiment_png(result)
+            status.update(label="Done", state="complete")
+        except InputError as exc:
+            status.update(label="Could not run it", state="error")
+            st.error(str(exc))
+made, result, png = st.session_state.get("experiment_result", (None, None, None))
+if result is not None and made == wanted:
+    st.image(png, caption=f"{chosen}.png")
+    st.dataframe(pd.DataFrame(result.summary).T, key="experiment_summary")
+    st.download_button(f"{chosen}.csv", experiments.csv_text(result),
+                       file_name=f"{chosen}.csv", mime="text/csv", key="dl_experiment")
+elif result is not None:
+    st.caption("The experiment or the settings changed since it ran: run it again.")

@@ -337,6 +337,19 @@ def test_how_it_works_shows_the_equations_with_live_values():
     assert not at.error
     latex = " ".join(el.value for el in at.latex)
     assert "D_1 = 454.9" in latex and "Q = \\sqrt" in latex
+    assert "\\text{non-conforming}" in latex  # ISO 14253-1, a backslash before text
+
+
+def test_how_it_works_runs_the_papers_fig10_and_shows_it():
+    at = opened("theory", QUICK)
+    at.radio(key="experiment").set_value("fig10").run()
+    at.button(key="run_experiment").click().run()
+    no_trouble(at)
+    assert any(type(e).__name__ == "Image" for e in at.main)  # the figure
+    summary = next(d.value for d in at.dataframe if "one shot at 600 mm" in d.value.index)
+    rows = {name: row for name, row in summary.iterrows()}
+    one, mean = rows["one shot at 600 mm"], rows["mean of 8 shots at 600 mm"]
+    assert mean["std_mm"] < one["std_mm"] / 2  # √8 ≈ 2.8 in the model
 
 
 def test_two_sessions_side_by_side_stay_independent():

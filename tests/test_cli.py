@@ -5,6 +5,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -273,3 +274,53 @@ def test_place_prints_the_best_placements_and_plan_uses_the_chosen_one(tmp_path)
     placement = json.loads((tmp_path / "plan" / "report.json").read_text())["part"]["placement"]
     assert placement["turn_deg"] == chosen["turn_deg"] and placement["pose"] == chosen["pose"]
     assert placement["offset_mm"] == pytest.approx(chosen["offset_mm"], abs=1e-3)
+
+
+def test_experiment_fig9_and_fig10_reproduce_the_papers_flat_plate_findings(tmp_path):
+    for name in ("fig9", "fig10"):
+        result = run("experiment", name, "--resolution", "320x256", "--quiet",
+                     "--out", str(tmp_path))
+        assert result.returncode == 0, result.stderr
+        assert (tmp_path / f"{name}.png").stat().st_size > 10_000
+        lines = (tmp_path / f"{name}.csv").read_text().splitlines()
+        assert lines[0] == "case,row,column,deviation_mm" and len(lines) > 500
+    fig9 = json.loads((tmp_path / "fig9.json").read_text())["summary"]
+    low, high = fig9["low contrast (dark paint)"], fig9["high contrast (light paint)"]
+    # Fig 9: the dark paint's deviation spreads several times wider than the light paint's,
+    # and each spread is what the sensor states for its points
+    assert low["std_mm"] > 3 * high["std_mm"]
+    for case in (low, high):
+        assert case["std_mm"] == pytest.approx(case["model_sigma_mm"], rel=0.15)
+    fig10 = json.loads((tmp_path / "fig10.json").read_text())["summary"]
+    one, mean = fig10["one shot at 600 mm"], fig10["mean of 8 shots at 600 mm"]
+    closer = next(v for k, v in fig10.items() if k.startswith("one shot") and v is not one)
+    # Fig 10: averaging 8 shots divides the spread by about √8, closer lowers it too
+    assert one["std_mm"] / mean["std_mm"] == pytest.approx(np.sqrt(8), rel=0.2)
+    assert closer["std_mm"] < 0.9 * one["std_mm"] and closer["standoff_mm"] < 600
+
+
+def test_experiment_table1_runs_to_the_set_point_beside_the_papers_rows(tmp_path):
+    result = run("experiment", "table1", "--resolution", "320x256", "--out", str(tmp_path))
+    assert result.returncode == 0, result.stderr
+    assert "k=0:" in result.stderr  # the progress lines
+    lines = (tmp_path / "table1.csv").read_text().splitlines()
+    head = lines[0].split(",")
+    assert head[:5] == ["paper_k", "paper_sigma_mm", "paper_time_s", "paper_points", "paper_Q"]
+    assert {"sigma_mm", "measured_sigma_mm", "truth_rms_mm", "Q"} <= set(head)
+    assert len(lines) == 11  # the paper's ten rows
+    ours = [dict(zip(head, line.split(","))) for line in lines[1:]]
+    ran = [row for row in ours if row["k"]]
+    assert float(ran[-1]["Q"]) < 0.025 and float(ran[-1]["sigma_mm"]) < float(ran[0]["sigma_mm"])
+    assert float(ours[9]["paper_Q"]) == 0.0249
+
+
+@pytest.mark.parametrize("args, message", [
+    (("fig11",), "no experiment 'fig11'"),
+    (("fig10", "--shots", "1"), "mean of 2-256"),
+    (("fig9", "--set", "tc.standoff_mm=-5"), "tc.standoff_mm"),
+])
+def test_experiment_bad_input_exits_2_with_one_error_line(args, message):
+    result = run("experiment", *args, "--quiet")
+    assert result.returncode == 2
+    lines = result.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("error: ") and message in lines[0]
