@@ -195,7 +195,11 @@ def render_error_map(path: str | Path, mesh, emap, worst: list[dict],
     deviation with a colour bar in mm (or Go/No-Go against the tolerance, or ISO 14253-1's
     decision with U = k·u), and labels at the worst deviations (PyVista, off-screen)."""
     import pyvista as pv
+    from vtkmodules.vtkCommonCore import vtkLogger
 
+    # VTK warns on stderr that there is no X server before it renders off-screen without one;
+    # that is expected here, so only its errors are let through
+    vtkLogger.SetStderrVerbosity(vtkLogger.VERBOSITY_ERROR)
     tol = emap.tolerance_mm
     step = max(1, len(emap.points) // max_points)
     plotter = pv.Plotter(off_screen=True, window_size=(1400, 1000))

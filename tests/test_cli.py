@@ -243,6 +243,7 @@ def test_plan_of_a_mesh_file_has_no_truth_to_compare(tmp_path):
                  "--max-iter", "0", "--quiet", "--out", str(tmp_path),
                  "--set", "map.colours=go_no_go")
     assert result.returncode == 0, result.stderr
+    assert result.stderr == ""  # --quiet: no progress, and no VTK warning about X either
     block = json.loads((tmp_path / "report.json").read_text())["error_map"]
     assert block["rms_vs_truth_mm"] is None and block["points"] > 100
     assert sum(block["histogram"]["counts"]) == block["points"]
