@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 from pathlib import Path
 
@@ -411,6 +412,20 @@ def _experiment(args) -> None:
         print(f"  -> {out / args.name}.csv, .png, .json", file=sys.stderr)
 
 
+def _check_out(out: Path) -> None:
+    """Say in one line why the output folder ``out`` could not be made or written, before
+    any work (and without making it)."""
+    if out.exists() and not out.is_dir():
+        raise InputError(f"--out {out} is a file, not a folder; name a folder")
+    parent = out
+    while not parent.exists():
+        parent = parent.parent
+    if not parent.is_dir():
+        raise InputError(f"--out {out} lies under {parent}, which is a file; name a folder")
+    if not os.access(parent, os.W_OK):
+        raise InputError(f"--out {out}: {parent} is not writable; name another folder")
+
+
 def _writable_folder(out: Path) -> None:
     """Make the output folder ``out``, or say in one line why it cannot be."""
     if out.exists() and not out.is_dir():
@@ -422,6 +437,8 @@ def _writable_folder(out: Path) -> None:
 
 
 def _run(args) -> None:
+    if getattr(args, "out", None):  # a folder that cannot be written fails now, not at the end
+        _check_out(Path(args.out))
     if args.command == "parts":
         from core.samples import parts_table
         print(parts_table())

@@ -195,6 +195,10 @@ def load_config(path: str | Path) -> dict[str, object]:
         data = tomllib.loads(path.read_text())
     except FileNotFoundError:
         raise InputError(f"config file {path} does not exist") from None
+    except IsADirectoryError:
+        raise InputError(f"config file {path} is a folder; name a TOML file") from None
+    except PermissionError:
+        raise InputError(f"config file {path} cannot be read (permission denied)") from None
     except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
         raise InputError(f"config file {path} is not valid TOML: {exc}") from None
 

@@ -325,3 +325,20 @@ def test_experiment_bad_input_exits_2_with_one_error_line(args, message):
     assert result.returncode == 2
     lines = result.stderr.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith("error: ") and message in lines[0]
+
+
+@pytest.mark.parametrize("command", [("plan", "pillar"), ("scan", "pillar"), ("views", "pillar"),
+                                     ("place", "pillar"), ("calibrate",),
+                                     ("experiment", "fig9")])
+def test_paths_that_cannot_be_used_exit_2_with_one_error_line(command, tmp_path):
+    # a file where a folder belongs, and a folder where a file belongs: one line, exit 2,
+    # before any work, for every subcommand
+    afile = tmp_path / "afile"
+    afile.write_text("not a folder")
+    for args, message in ((("--out", str(afile)), "is a file, not a folder"),
+                          (("--out", str(afile / "sub")), "which is a file"),
+                          (("--config", str(tmp_path)), "is a folder; name a TOML file")):
+        result = run(*command, *args, "--quiet")
+        lines = result.stderr.strip().splitlines()
+        assert result.returncode == 2, (command, args, result.stderr)
+        assert len(lines) == 1 and lines[0].startswith("error: ") and message in lines[0]
