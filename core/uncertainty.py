@@ -39,7 +39,7 @@ def pose_sigma_mm(repeatability_mm: float, repeatability_deg: float,
     half its variance is taken, as on a face about 45° to the view.
 
     >>> round(pose_sigma_mm(0.03, 0.003, 600.0), 4)
-    0.0374
+    0.0373
     """
     rotation = math.radians(repeatability_deg) * standoff_mm
     return math.sqrt(repeatability_mm ** 2 + rotation ** 2 / 2)
