@@ -427,9 +427,8 @@ def _check_out(out: Path) -> None:
 
 
 def _writable_folder(out: Path) -> None:
-    """Make the output folder ``out``, or say in one line why it cannot be."""
-    if out.exists() and not out.is_dir():
-        raise InputError(f"--out {out} is a file, not a folder; name a folder")
+    """Make the output folder ``out`` (:func:`_check_out` has vetted it), or say in one line
+    why it cannot be."""
     try:
         out.mkdir(parents=True, exist_ok=True)
     except OSError as exc:

@@ -71,6 +71,15 @@ class MapSettings:
 CONFORMING, NOT_PROVEN, NONCONFORMING = 1, 0, -1  # ISO 14253-1's three verdicts
 
 
+def shares(verdict: np.ndarray) -> dict:
+    """The shares of ``verdict`` (m,) (:meth:`ErrorMap.decision`) conforming, non-conforming
+    and not proven."""
+    n = max(len(verdict), 1)
+    return {"conforming": round(float((verdict == CONFORMING).sum() / n), 5),
+            "nonconforming": round(float((verdict == NONCONFORMING).sum() / n), 5),
+            "not_proven": round(float((verdict == NOT_PROVEN).sum() / n), 5)}
+
+
 @dataclasses.dataclass(frozen=True)
 class ErrorMap:
     """E of Eqn 2.16.
@@ -124,13 +133,9 @@ class ErrorMap:
                         np.where(d - expanded > self.tolerance_mm, NONCONFORMING,
                                  NOT_PROVEN)).astype(np.int8)
 
-    def decision_shares(self, mask=None) -> dict:
-        """Shares of the points (of ``mask``) conforming, non-conforming and not proven."""
-        verdict = self.decision() if mask is None else self.decision()[mask]
-        n = max(len(verdict), 1)
-        return {"conforming": round(float((verdict == CONFORMING).sum() / n), 5),
-                "nonconforming": round(float((verdict == NONCONFORMING).sum() / n), 5),
-                "not_proven": round(float((verdict == NOT_PROVEN).sum() / n), 5)}
+    def decision_shares(self) -> dict:
+        """Shares of the points conforming, non-conforming and not proven."""
+        return shares(self.decision())
 
     def summary(self) -> dict:
         """Statistics of the report's ``error_map`` block (mm), with ISO 14253-1's decision
@@ -174,7 +179,7 @@ class ErrorMap:
         when every point conforms, "proven out of tolerance" when some point does not
         conform, else "not proven"."""
         region = labels[self.face]
-        verdict = self.decision()
+        verdict = self.decision() if self.u_mm is not None else None
         out = []
         for r in np.unique(region):  # a handful of regions
             mask = region == r
@@ -184,9 +189,9 @@ class ErrorMap:
                    "rms_mm": round(float(np.sqrt(np.mean(d ** 2))), 5),
                    "within_tolerance": round(float(np.mean(np.abs(d) <= self.tolerance_mm)),
                                              5)}
-            if self.u_mm is not None:
+            if verdict is not None:
                 v = verdict[mask]
-                row.update(self.decision_shares(mask))
+                row.update(shares(v))
                 row["verdict"] = ("proven out of tolerance" if (v == NONCONFORMING).any()
                                   else "proven in tolerance" if (v == CONFORMING).all()
                                   else "not proven")
@@ -194,12 +199,18 @@ class ErrorMap:
         return out
 
 
-def rms_vs_truth(emap: ErrorMap, world, placement) -> float:
-    """RMS (mm) of the map's deviations against the simulated ``world``'s own deviation at the
-    points' CAD feet: how right E is. Reads the world's truth, so only reports and tests call
-    it, never the planner. ``placement`` is M's base-from-part transform (4, 4)."""
+def error_vs_truth(emap: ErrorMap, world, placement) -> np.ndarray:
+    """(m,) float: each map point's deviation less the simulated ``world``'s own deviation at
+    its CAD foot (mm): the measurement's error. Reads the world's truth, so only reports,
+    experiments and tests call it, never the planner. ``placement`` is M's base-from-part
+    transform (4, 4)."""
     local = trimesh.transform_points(emap.foot, np.linalg.inv(placement))
-    return float(np.sqrt(np.mean((emap.distance_mm - world.deviation_at(local)) ** 2)))
+    return emap.distance_mm - world.deviation_at(local)
+
+
+def rms_vs_truth(emap: ErrorMap, world, placement) -> float:
+    """RMS (mm) of :func:`error_vs_truth`: how right E is."""
+    return float(np.sqrt(np.mean(error_vs_truth(emap, world, placement) ** 2)))
 
 
 def fused_rms_vs_truth(surf, evaluation, world, placement) -> float:

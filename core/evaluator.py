@@ -109,15 +109,13 @@ class Evaluation:
         The plain RMS of the change over the re-measured area (mm), noise and all; at k = 0, σ.
     disagreement_ratio : (n,) float
         The scans' disagreement beyond their noise, as a share of it (:func:`scan_disagreement`).
-    disagreement_mm, residual_mm : (n,) float
-        The budget's parts beside the noise: that disagreement times ``height_sigma_mm``, and
-        the calibration's residual along the normal (0 without one), mm.
-    frame_sigma_mm : float
-        The budget's pose part: the pose error of Pc's frame along the normal (mm).
+    residual_mm : (n,) float
+        The calibration's residual along the normal (0 without one), mm.
     u_mm : (n,) float
         The standard uncertainty of each sample's fused height (mm): the root sum of squares
-        of ``height_sigma_mm``, ``disagreement_mm``, ``residual_mm`` and ``frame_sigma_mm``
-        (inf where uncovered).
+        of ``height_sigma_mm``, the disagreement (``disagreement_ratio`` times it),
+        ``residual_mm`` and the pose error of Pc's frame (:func:`evaluate`'s
+        ``frame_sigma_mm``); inf where uncovered.
     """
 
     covered: np.ndarray
@@ -139,9 +137,7 @@ class Evaluation:
     height_sigma_mm: np.ndarray | None = None
     change_rms_mm: float = float("nan")
     disagreement_ratio: np.ndarray | None = None
-    disagreement_mm: np.ndarray | None = None
     residual_mm: np.ndarray | None = None
-    frame_sigma_mm: float = 0.0
     u_mm: np.ndarray | None = None
 
     def defect_counts(self) -> dict[str, int]:
@@ -525,9 +521,7 @@ def evaluate(surf: Surface, measurable: np.ndarray, scans: list[Scan], tc: TaskC
                       float(covered_area.sum()),
                       measured_sigma_mm=measured_spread(surf, fused.spread),
                       height_sigma_mm=height_sigma, change_rms_mm=raw,
-                      disagreement_ratio=ratio, disagreement_mm=disagreement,
-                      residual_mm=fused.residual_mm,
-                      frame_sigma_mm=frame_sigma_mm, u_mm=budget)
+                      disagreement_ratio=ratio, residual_mm=fused.residual_mm, u_mm=budget)
 
 
 def point_cloud(scans: list[Scan], voxel_mm: float | None = None) -> o3d.geometry.PointCloud:

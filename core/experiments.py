@@ -85,7 +85,7 @@ def region_centres(part, world) -> dict[str, np.ndarray]:
 def _shoot(part, world, scene, target, values, seed, shots=1, standoff_mm=None) -> dict:
     """One measurement of the plate straight down at ``target``: its points' image row and
     column and their deviation, and the σ the sensor states for them."""
-    from core.error_map import error_map
+    from core.error_map import error_map, error_vs_truth
     from core.scanner import measure
     from core.viewpoint import looking_at
 
@@ -97,7 +97,7 @@ def _shoot(part, world, scene, target, values, seed, shots=1, standoff_mm=None) 
     local = trimesh.transform_points(emap.foot, np.linalg.inv(part.placement))
     width = tc.resolution_px[0]
     return {"row": scan.pixels // width, "column": scan.pixels % width,
-            "deviation": emap.distance_mm - world.deviation_at(local),
+            "deviation": error_vs_truth(emap, world, part.placement),
             "region": world.region_index(local), "sigma": scan.sigma_normal_mm,
             "height": tc.resolution_px[1], "standoff_mm": view.standoff_mm, "shots": shots}
 

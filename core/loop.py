@@ -209,9 +209,9 @@ class FeedbackLoop:
         """(4, 4) float: the correction that puts the aligned scans of iteration ``k`` in the
         frame of their mean pose (:func:`core.uncertainty.consensus`); the identity when the
         scans are not aligned."""
-        fits = [f for f, s in zip(self.alignments, self.scans) if s.viewpoint.k <= k]
         if not self.settings.align_scans:
             return np.eye(4)
+        fits = [f for f, s in zip(self.alignments, self.scans) if s.viewpoint.k <= k]
         return consensus([None if f is None or f.rank == 0 else f.transform for f in fits])
 
     def frame_sigma_at(self, k: int) -> float:

@@ -119,8 +119,9 @@ def validate(emap, u_mm: np.ndarray, world, placement) -> dict:
     with |D − D_true| ≤ 2u (0.95 for a Gaussian error whose σ is u), and the map's RMS
     against the truth over the RMS of u (1 when u is right on average). Reads the truth,
     so only reports and tests call it."""
-    local = trimesh.transform_points(emap.foot, np.linalg.inv(placement))
-    error = emap.distance_mm - world.deviation_at(local)
+    from core.error_map import error_vs_truth
+
+    error = error_vs_truth(emap, world, placement)
     return {"within_2u": round(float(np.mean(np.abs(error) <= 2 * u_mm)), 5),
             "rms_error_over_rms_u": round(float(np.sqrt(np.mean(error ** 2))
                                                 / np.sqrt(np.mean(u_mm ** 2))), 5)}
