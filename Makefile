@@ -12,7 +12,9 @@ SUDO := $(shell [ "$$(id -u)" = 0 ] || echo sudo)
 
 .PHONY: run test setup-run setup-test bench samples clean
 
+# the sample parts' finished plans are computed once (out/plans) before the app starts
 run: setup-run
+	$(PY) -m core.plan_cache
 	$(VENV)/bin/streamlit run app.py --server.headless true --server.port $(PORT) \
 		--browser.gatherUsageStats false
 

@@ -9,6 +9,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import signal
 import sys
 from pathlib import Path
 
@@ -160,6 +161,7 @@ def _parse_view(text: str) -> tuple[np.ndarray, np.ndarray]:
 
 def _plan(args) -> None:
     from core import settings
+    from core.export import staged
     from core.report import plan_report
     from core.samples import resolve_part
 
@@ -176,8 +178,12 @@ def _plan(args) -> None:
         chosen = _search_placement(part, world, values, out, args.quiet, top=3)
         values = {**values, **chosen.values()}
         part, world = resolve_part(args.part, args.units, values)
-    plan_report(part, world, values, seed=args.seed, out=out,
-                progress=None if args.quiet else _say, calibration=calibration)
+    with staged(out, last="report.json") as folder:
+        plan_report(part, world, values, seed=args.seed, out=folder,
+                    progress=None if args.quiet else _say, calibration=calibration)
+    if not args.quiet:
+        _say(f"  -> {out}: report.json, table1.csv, viewpoints.csv, program.csv/json, the "
+             "error map")
 
 
 def _check(values: dict) -> None:
@@ -205,6 +211,7 @@ def _placement_file(path: str) -> dict:
 def _search_placement(part, world, values: dict, out: Path, quiet: bool, top: int = 5):
     """Auto-placement (:func:`core.placement.auto_place`): print the best ``top``, write the
     chosen one to out/placement.toml and placement.json; return it."""
+    from core.export import staged
     from core.placement import auto_place, placement_toml
     from core.samples import cell_defaults
 
@@ -226,12 +233,12 @@ def _search_placement(part, world, values: dict, out: Path, quiet: bool, top: in
         print(f"{n + 1:>4}  {s.pose:>4}  {s.probability:>6.3f}  {s.turn_deg:>6.1f}  "
               f"{s.offset_mm[0]:>7.1f},{s.offset_mm[1]:>7.1f}  {s.reachable:>7}/{s.views:<7}  "
               f"{s.coverage:.3f}")
-    out.mkdir(parents=True, exist_ok=True)
-    (out / "placement.toml").write_text(placement_toml(ranked[0], part.name))
-    (out / "placement.json").write_text(json.dumps(
-        {"part": part.name, "method": "grid (core.placement): poses x 8 turns, then 3 x 3 "
-         "positions around the best two, then half-steps of turn",
-         "chosen": ranked[0].as_dict(), "tried": [s.as_dict() for s in ranked]}, indent=1))
+    with staged(out, last="placement.json") as folder:
+        (folder / "placement.toml").write_text(placement_toml(ranked[0], part.name))
+        (folder / "placement.json").write_text(json.dumps(
+            {"part": part.name, "method": "grid (core.placement): poses x 8 turns, then 3 x 3 "
+             "positions around the best two, then half-steps of turn",
+             "chosen": ranked[0].as_dict(), "tried": [s.as_dict() for s in ranked]}, indent=1))
     say(f"  chosen: pose {ranked[0].pose}, turn {ranked[0].turn_deg:g}°, offset "
         f"{ranked[0].offset_mm[0]:.0f},{ranked[0].offset_mm[1]:.0f} mm -> "
         f"{out / 'placement.toml'}")
@@ -257,6 +264,7 @@ def _sweep(args) -> None:
     import time
 
     from core import settings, sweep
+    from core.export import staged
 
     if args.scheduler and args.workers is not None:
         raise InputError("--workers sizes the LocalCluster; a cluster given by --scheduler "
@@ -286,7 +294,8 @@ def _sweep(args) -> None:
     meta = {"parts": args.parts, "seed": args.seed, "scheduler": where, "wall_s": round(wall, 3),
             "grid": {k: [settings.format_value(v) for v in vs] for k, vs in grid.items()},
             "settings": {k: settings.format_value(v) for k, v in values.items()}}
-    sweep.write_sweep(out, rows, meta, colour_by=next(iter(grid), None))
+    with staged(out, last="sweep.json") as folder:
+        sweep.write_sweep(folder, rows, meta, colour_by=next(iter(grid), None))
     failed = sum(r["status"] != "ok" for r in rows)
     say(f"  {len(rows)} point(s), {failed} failed, {wall:.1f} s -> {out}/sweep.csv, "
         "sweep.json, sweep.html")
@@ -295,6 +304,7 @@ def _sweep(args) -> None:
 def _calibrate(args) -> None:
     from core import settings
     from core.calibration import TYPICAL_ERRORS, calibrate
+    from core.export import staged
 
     values = {**TYPICAL_ERRORS, **_settings(args)}  # a typical sensor's errors unless set
     tc, sensor = settings.build("tc", values), settings.build("sensor", values)
@@ -303,7 +313,10 @@ def _calibrate(args) -> None:
         settings.build(section, values)
     calibration = calibrate(tc, sensor, world, seed=args.seed,
                             progress=None if args.quiet else _say)
-    path = calibration.save(Path(args.out or Path("out") / "calibration"))
+    out = Path(args.out or Path("out") / "calibration")
+    with staged(out, last="calib.json") as folder:
+        calibration.save(folder)
+    path = out / "calib.json"
     if not args.quiet:
         _say(f"  -> {path}")
 
@@ -312,7 +325,7 @@ def _views(args) -> None:
     import time
 
     from core import settings
-    from core.export import write_viewpoints
+    from core.export import staged, write_viewpoints
     from core.planning.coverage import coverage, surface
     from core.planning.initial import initial_viewpoints
     from core.planning.reachable import ReachTest
@@ -331,8 +344,8 @@ def _views(args) -> None:
     elapsed = time.perf_counter() - start
     _, fraction = coverage(surf, views, tc, sensor, material)
     out = Path(args.out or Path("out") / part.name)
-    out.mkdir(parents=True, exist_ok=True)
-    write_viewpoints(out / "viewpoints.csv", views)
+    with staged(out, last="viewpoints.csv") as folder:
+        write_viewpoints(folder / "viewpoints.csv", views)
     print(f"{part.name}: V0 = {len(views)} viewpoints on {len({t.patch for t in tiles})} "
           f"patches, predicted coverage {fraction:.3f}, f0 {elapsed:.2f} s"
           + ("" if require else " (sensor-only: reach not required)")
@@ -347,7 +360,7 @@ def _views(args) -> None:
 
 def _scan(args) -> None:
     from core import settings
-    from core.export import write_scan
+    from core.export import staged, write_scan
     from core.samples import resolve_part
     from core.scanner import build_world_scene, measure
     from core.viewpoint import Viewpoint, looking_at
@@ -372,10 +385,11 @@ def _scan(args) -> None:
     ws = build_world_scene(part, world, world_settings, settings.build("material", values))
     scan = measure(ws, view, tc, sensor, rng=args.seed, keep_images=True,
                    calibration=calibration)
-    summary = write_scan(out, scan, {"part": part_summary(part), "seed": args.seed,
-                                     "settings": {k: settings.format_value(v) for k, v in
-                                                  values.items()},
-                                     "calibration": calibration_block(calibration)})
+    with staged(out, last="scan.json") as folder:
+        summary = write_scan(folder, scan, {
+            "part": part_summary(part), "seed": args.seed,
+            "settings": {k: settings.format_value(v) for k, v in values.items()},
+            "calibration": calibration_block(calibration)})
     if not args.quiet:
         print(f"  {summary['points']:,} points, median σ {summary['sigma_mm']} mm, "
               f"{scan.time_s:.2f} s -> {out}", file=sys.stderr)
@@ -383,6 +397,7 @@ def _scan(args) -> None:
 
 def _experiment(args) -> None:
     from core import experiments
+    from core.export import staged
 
     values = _settings(args)
     if args.name not in experiments.EXPERIMENTS:
@@ -401,11 +416,12 @@ def _experiment(args) -> None:
                   file=sys.stderr)
 
     result = experiments.run(args.name, values, args.seed, args.shots, progress)
-    (out / f"{args.name}.csv").write_text(experiments.csv_text(result))
-    (out / f"{args.name}.png").write_bytes(experiments.experiment_png(result))
-    (out / f"{args.name}.json").write_text(json.dumps(
-        {"experiment": args.name, "title": experiments.EXPERIMENTS[args.name],
-         "seed": args.seed, "summary": result.summary}, indent=2))
+    with staged(out, last=f"{args.name}.json") as folder:
+        (folder / f"{args.name}.csv").write_text(experiments.csv_text(result))
+        (folder / f"{args.name}.png").write_bytes(experiments.experiment_png(result))
+        (folder / f"{args.name}.json").write_text(json.dumps(
+            {"experiment": args.name, "title": experiments.EXPERIMENTS[args.name],
+             "seed": args.seed, "summary": result.summary}, indent=2))
     for case, figures in result.summary.items():
         print(f"{case}: " + ", ".join(f"{k} {v}" for k, v in figures.items()))
     if not args.quiet:
@@ -472,12 +488,32 @@ def _run(args) -> None:
             print(f"  {line}")
 
 
+def _interrupted(signum, frame):
+    raise KeyboardInterrupt  # SIGTERM as Ctrl-C: the staged output is cleaned up on the way
+
+
 def main(argv=None) -> int:
+    """Run one subcommand: 0 when it worked; 2 with one ``error:`` line for what the user can
+    change (bad input, a path that cannot be read or written, an interrupted run); a bug
+    still shows its traceback (exit 1)."""
+    previous = signal.signal(signal.SIGTERM, _interrupted)
     try:
         _run(_parser().parse_args(argv))
     except InputError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
+    except KeyboardInterrupt:
+        print("error: interrupted; the output folder holds no part of this run (a finished "
+              "run writes its summary file last)", file=sys.stderr)
+        return 2
+    except OSError as exc:
+        if exc.filename is None:
+            raise
+        print(f"error: {exc.filename}: {exc.strerror or exc}; check the path, its "
+              "permissions and the free disk space", file=sys.stderr)
+        return 2
+    finally:
+        signal.signal(signal.SIGTERM, previous)
     return 0
 
 

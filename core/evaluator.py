@@ -261,15 +261,18 @@ def contribution(surf: Surface, scan: Scan, radius_mm: float, tree=None) -> np.n
 
 def _totals(surf: Surface, scans: list[Scan], radius_mm: float, cache: dict | None):
     """(len(ROWS), n) float: the :func:`contribution` of ``scans`` summed, each computed once
-    and kept in ``cache`` (by the scan's identity)."""
+    and kept in ``cache`` (by the scan's identity) as (samples it has, their columns)."""
     cache = {} if cache is None else cache
     tree = None
     total = np.zeros((len(ROWS), len(surf.points)))
     for scan in scans:  # one vectorised pass per scan not seen before
         if id(scan) not in cache:
             tree = tree or scipy.spatial.cKDTree(surf.points)
-            cache[id(scan)] = (scan, contribution(surf, scan, radius_mm, tree))
-        total += cache[id(scan)][1]
+            share = contribution(surf, scan, radius_mm, tree)
+            has = np.flatnonzero(share[ROW["count"]])
+            cache[id(scan)] = (scan, (has, share[:, has]))
+        has, columns = cache[id(scan)][1]
+        total[:, has] += columns
     return total
 
 

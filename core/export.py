@@ -2,7 +2,11 @@
 
 from __future__ import annotations
 
+import contextlib
 import json
+import os
+import shutil
+import tempfile
 from pathlib import Path
 
 import cv2
@@ -135,6 +139,37 @@ def scan_summary(scan: Scan) -> dict:
                  "up": np.round(scan.viewpoint.up, 6).tolist(),
                  "standoff_mm": scan.viewpoint.standoff_mm, "shots": scan.viewpoint.shots},
     }
+
+
+@contextlib.contextmanager
+def staged(out: str | Path, last: str):
+    """A hidden staging folder beside ``out`` to write a run's files into; on leaving, they
+    are moved into ``out`` one rename each, ``last`` (the run's summary, e.g. report.json)
+    after the others and its old copy removed first. So a run killed at any point leaves
+    ``out`` either as it was or without ``last``: never half-written files that look like a
+    finished run. On an error the staging folder is removed and ``out`` is left as it was.
+
+    >>> import tempfile, pathlib
+    >>> out = pathlib.Path(tempfile.mkdtemp()) / "run"
+    >>> with staged(out, last="report.json") as folder:
+    ...     _ = (folder / "table.csv").write_text("k,Q")
+    ...     _ = (folder / "report.json").write_text("{}")
+    >>> sorted(p.name for p in out.iterdir())
+    ['report.json', 'table.csv']
+    """
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    folder = Path(tempfile.mkdtemp(prefix=".partial-", dir=out))
+    try:
+        yield folder
+        names = sorted(p.name for p in folder.iterdir() if p.name != last)
+        (out / last).unlink(missing_ok=True)
+        for name in names + ([last] if (folder / last).exists() else []):
+            if (out / name).is_dir() and not (out / name).is_symlink():
+                shutil.rmtree(out / name)
+            os.replace(folder / name, out / name)
+    finally:
+        shutil.rmtree(folder, ignore_errors=True)
 
 
 def write_scan(out_dir: str | Path, scan: Scan, extra: dict | None = None) -> dict:

@@ -19,8 +19,8 @@ from core.error_map import fused_rms_vs_truth
 from core.errors import InputError
 from core.evaluator import align, evaluate
 from core.planning.cone import ROLLS_DEG, cone_measurable, cone_views
-from core.planning.coverage import (measurable, measurable_many, measured_by_any, sample_graph,
-                                    surface)
+from core.planning.coverage import (measurable, measurable_many, measured_by_any, ray_scene,
+                                    sample_graph, surface)
 from core.planning.feedback import feedback_viewpoints
 from core.planning.initial import initial_viewpoints
 from core.planning.setcover import farthest_points
@@ -33,6 +33,33 @@ from core.uncertainty import consensus, pose_sigma_mm
 ANCHORS = 120  # cones of candidate views the measurable surface is predicted from
 REACH_TRIES = 12  # directions of each cone tried on the arm, best first
 TRIES_PER_SAMPLE = 3  # cones aimed near a sample, none held, before it is unreachable
+
+
+@dataclasses.dataclass(frozen=True)
+class KeptScan:
+    """What the loop keeps of a scan once Λ has fused it (:meth:`FeedbackLoop.slim`): the
+    points Pc shows and Δ maps, their σ, and the verdicts g_k reads for holes.
+
+    Attributes
+    ----------
+    viewpoint : Viewpoint
+    points : (n, 3) float32
+        The aligned points (mm, base frame).
+    sigma_normal_mm : (n,) float32
+        Each point's σ along the surface normal (mm; :attr:`core.scanner.Scan.sigma_normal_mm`).
+    causes : (h, w) uint8
+        The image processor's verdict per pixel.
+    """
+
+    viewpoint: object
+    points: np.ndarray
+    sigma_normal_mm: np.ndarray
+    causes: np.ndarray
+
+    @classmethod
+    def of(cls, scan) -> "KeptScan":
+        return cls(scan.viewpoint, scan.points.astype(np.float32),
+                   scan.sigma_normal_mm.astype(np.float32), scan.causes)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -197,6 +224,35 @@ class FeedbackLoop:
             return np.zeros((0, 3))
         return trimesh.transform_points(np.concatenate([s.points for s in scans]),
                                         self.frame_at(k))
+
+    def __getstate__(self) -> dict:
+        """The loop without its ray scenes (Open3D's do not pickle); see :meth:`__setstate__`."""
+        state = dict(vars(self))
+        state["_world"] = None
+        state["surf"] = dataclasses.replace(self.surf, scene=None)
+        return state
+
+    def __setstate__(self, state: dict) -> None:
+        """A pickled loop with its ray scenes built again and Λ's cache keyed by its scans."""
+        self.__dict__.update(state)
+        self.surf = dataclasses.replace(self.surf, scene=ray_scene(self.surf.mesh))
+        self._world = build_world_scene(self.part, self._truth,
+                                        registry.build("world", self.values), self.material)
+        self._fused = {id(scan): (scan, share) for scan, share in self._fused.values()}
+
+    def slim(self) -> None:
+        """Keep of each scan only what later iterations and the pages read (:class:`KeptScan`,
+        about a fifth of a scan's arrays): a server with many plans holds them for hours.
+
+        Λ's fused surface is kept as it is, so stepping on gives the same results; what goes is
+        each scan's normals, modulation, pixel indices, projector columns, images and the
+        simulator's truth (the Sensor page scans its own view for those).
+        """
+        kept = [s if isinstance(s, KeptScan) else KeptScan.of(s) for s in self.scans]
+        for old, new in zip(self.scans, kept):
+            if old is not new and id(old) in self._fused:
+                self._fused[id(new)] = (new, self._fused.pop(id(old))[1])
+        self.scans = kept
 
     @property
     def pose_sigma_mm(self) -> float:

@@ -178,7 +178,8 @@ def _read_meshes(data: bytes, kind: str, name: str) -> list[trimesh.Trimesh]:
 
 
 def load_part(source, *, units: str | None = None, name: str | None = None,
-              file_type: str | None = None, placement=None) -> Part:
+              file_type: str | None = None, placement=None,
+              max_triangles: int = MAX_TRIANGLES) -> Part:
     """Read a CAD mesh file into M (Eqn 2.1): one part in mm with outward normals.
 
     Parameters
@@ -194,6 +195,8 @@ def load_part(source, *, units: str | None = None, name: str | None = None,
         Format, when ``source`` has no file name (bytes, upload).
     placement : (4, 4) float, optional
         Base-from-part transform (mm); identity by default.
+    max_triangles : int
+        More triangles than this are refused before the mesh is repaired.
 
     Returns
     -------
@@ -232,11 +235,11 @@ def load_part(source, *, units: str | None = None, name: str | None = None,
         bad = int((~np.isfinite(vertices).all(axis=1)).sum())
         raise InputError(f"{label} has {bad} vertices with NaN or infinite coordinates; repair "
                          "or export the mesh again")
-    if len(faces) > MAX_TRIANGLES:
+    if len(faces) > max_triangles:
         raise InputError(f"{label} has {len(faces):,} triangles, more than the "
-                         f"{MAX_TRIANGLES:,} this tool plans for in reasonable time; decimate it "
+                         f"{max_triangles:,} this tool plans for in reasonable time; decimate it "
                          "first (e.g. Open3D simplify_quadric_decimation, or MeshLab's quadric "
-                         "edge collapse) to under 1,000,000 triangles")
+                         f"edge collapse) to under {max_triangles:,} triangles")
 
     notes = []
     file_unit = FORMAT_UNITS.get(kind, "mm")
@@ -256,6 +259,73 @@ def load_part(source, *, units: str | None = None, name: str | None = None,
     return Part(name or Path(label).stem, mesh,
                 np.eye(4) if placement is None else check_placement(placement),
                 units, label, report, tuple(notes))
+
+
+def _load_in_child(connection, data, kwargs):  # the child of load_isolated
+    try:
+        connection.send(("part", load_part(data, **kwargs)))
+    except InputError as exc:
+        connection.send(("input", str(exc)))
+    except Exception as exc:  # a bug: its kind and text go back, the traceback to the log
+        connection.send(("bug", f"{type(exc).__name__}: {exc}"))
+    finally:
+        connection.close()
+
+
+def load_isolated(data: bytes, *, timeout_s: float = 60.0, max_triangles: int = MAX_TRIANGLES,
+                  **kwargs) -> Part:
+    """:func:`load_part` of ``data`` in a child process that is stopped after ``timeout_s``.
+
+    For a server that loads files users send it: parsing and repairing a hostile or huge mesh
+    then cannot stall the server or take its memory with it. The child is forked from a
+    small clean server process (multiprocessing's ``forkserver``), not from the caller.
+
+    Parameters
+    ----------
+    data : bytes
+        The file's content.
+    timeout_s : float
+        Longest the load may take (s).
+    max_triangles : int
+        More triangles than this are refused before the mesh is repaired.
+    **kwargs
+        ``units``, ``name``, ``file_type``, as :func:`load_part` takes them.
+
+    Raises
+    ------
+    InputError
+        What :func:`load_part` raises, a load that took longer than ``timeout_s``, or a
+        child that died (out of memory, say).
+    """
+    import multiprocessing
+
+    label = kwargs.get("name") or "the file"
+    context = multiprocessing.get_context("forkserver")
+    context.set_forkserver_preload(["core.part"])  # children start with the readers loaded
+    ours, theirs = context.Pipe(duplex=False)
+    child = context.Process(target=_load_in_child,
+                            args=(theirs, data, {**kwargs, "max_triangles": max_triangles}),
+                            daemon=True)
+    child.start()
+    theirs.close()
+    try:
+        if not ours.poll(timeout_s):
+            raise InputError(f"loading {label} took over {timeout_s:g} s and was stopped; "
+                             "decimate the mesh or load it with the command line")
+        kind, value = ours.recv()
+    except EOFError:
+        raise InputError(f"loading {label} failed: the loader stopped (exit code "
+                         f"{child.exitcode}), perhaps out of memory; decimate the mesh") from None
+    finally:
+        if child.is_alive():
+            child.kill()
+        child.join(5)
+        ours.close()
+    if kind == "part":
+        return value
+    if kind == "input":
+        raise InputError(value)
+    raise RuntimeError(f"loading {label}: {value}")
 
 
 def check_extent(extent, units: str, label: str = "the part") -> None:

@@ -118,8 +118,7 @@ def loop_report(loop, world, out=None, progress=None, map_settings=None) -> dict
         f"{unreachable['share']:.3f}; program: {program['moves_free']} free moves, "
         f"{program['moves_via']} with via points ({program['moves_planned']} planned), "
         f"{program['moves_colliding']} colliding"
-        + ("" if loop.require_reach else " (sensor-only study: reach not required)")
-        + (f" -> {out}" if out is not None else ""))
+        + ("" if loop.require_reach else " (sensor-only study: reach not required)"))
     return report
 
 

@@ -206,7 +206,8 @@ def _part_name(spec: str) -> str:
 def dask_client(workers: int | None = None, scheduler: str | None = None):
     """A dask.distributed Client: on an existing cluster at ``scheduler``, or on a LocalCluster
     of ``workers`` processes with one thread each (a plan runs threads of its own); closed
-    on leaving, whatever happens.
+    on leaving, whatever happens. On the LocalCluster a point whose worker dies fails (its
+    row says so) and the worker is started again for the rest.
 
     Raises
     ------
@@ -225,8 +226,13 @@ def dask_client(workers: int | None = None, scheduler: str | None = None):
         with client:
             yield client
         return
-    with LocalCluster(n_workers=workers or default_workers(), threads_per_worker=1,
-                      processes=True, dashboard_address=":0", silence_logs=logging.ERROR) \
+    import dask
+
+    # a point whose worker dies (killed, out of memory) is recorded as failed at once rather
+    # than tried again on the next worker, which it might take down too
+    with dask.config.set({"distributed.scheduler.allowed-failures": 0}), \
+            LocalCluster(n_workers=workers or default_workers(), threads_per_worker=1,
+                         processes=True, dashboard_address=":0", silence_logs=logging.ERROR) \
             as cluster, Client(cluster) as client:
         yield client
 
@@ -269,9 +275,11 @@ def run_sweep(points: typing.Sequence[SweepPoint], workers: int | None = None,
     rows = {}
     for done, future in enumerate(as_completed(futures), 1):
         point = futures[future]
-        if future.status == "error":  # the task itself died (a worker lost, say)
+        if future.status == "error":  # the task itself died (its worker lost, say)
             exc = future.exception()
-            rows[point.index] = point_row(point, error=f"{type(exc).__name__}: {exc}")
+            why = ("its worker process died (killed, or out of memory)"
+                   if type(exc).__name__ == "KilledWorker" else f"{type(exc).__name__}: {exc}")
+            rows[point.index] = point_row(point, error=why)
         else:
             rows[point.index] = future.result()
         if progress:

@@ -8,27 +8,32 @@ sessions never see each other's work.
 
 from __future__ import annotations
 
+import collections
 import hashlib
+import os
+import threading
 import weakref
 
 import numpy as np
 import streamlit as st
 
-from core import settings
+from core import plan_cache, settings
 from core.errors import InputError
+from core.gate import Gate
 from core.loop import FeedbackLoop
-from core.part import load_part
+from core.part import load_isolated
 from core.placement import auto_place
 from core.robot import arm
 from core.samples import load_sample, placed_in_cell
 
 DEFAULT_SAMPLE = "pillar"
-# where the app starts (the command line's default resolution is 1280x1024): quick to plan
-APP_DEFAULTS = {"tc.resolution_px": (640, 512)}
-MAX_UPLOAD_MB = 50
+APP_DEFAULTS = plan_cache.APP_DEFAULTS  # where the app starts: quick to plan
+MAX_UPLOAD_MB = int(st.get_option("server.maxUploadSize"))  # .streamlit/config.toml
+UPLOAD_TIMEOUT_S = 60.0  # an upload's parse and repair, in a child process
+UPLOAD_MAX_TRIANGLES = 500_000  # a shared server plans no finer mesh (the command line: 1 M)
 
 
-@st.cache_resource(show_spinner=False)
+@st.cache_resource(show_spinner=False, max_entries=8)
 def sample(name: str):
     """(Part, World) of a sample part, loaded once per server."""
     return load_sample(name)
@@ -36,9 +41,11 @@ def sample(name: str):
 
 @st.cache_resource(show_spinner=False, max_entries=4)
 def upload(data: bytes, filename: str, units: str | None):
-    """A Part from uploaded bytes, loaded and repaired once per distinct file and unit."""
-    return load_part(data, name=filename.rsplit(".", 1)[0],
-                     file_type=filename.rsplit(".", 1)[-1], units=units)
+    """A Part from uploaded bytes, loaded and repaired once per distinct file and unit, in a
+    child process with a time and triangle limit (:func:`core.part.load_isolated`)."""
+    return load_isolated(data, name=filename.rsplit(".", 1)[0],
+                         file_type=filename.rsplit(".", 1)[-1], units=units,
+                         timeout_s=UPLOAD_TIMEOUT_S, max_triangles=UPLOAD_MAX_TRIANGLES)
 
 
 def part_source():
@@ -72,11 +79,7 @@ def current():
         except InputError as again:
             st.error(str(again))
             st.stop()
-    source = st.session_state.get("source", ("sample", DEFAULT_SAMPLE))
-    name = hashlib.sha1(source[1]).hexdigest() if source[0] == "upload" else source[1]
-    key = (source[0], name, source[-1] if source[0] == "upload" else None,
-           tuple(np.round(part.placement, 9).ravel()))
-    return part, world, key
+    return part, world, shared_key(part, st.session_state.get("source", ("sample", DEFAULT_SAMPLE)))
 
 
 def without_placement(mapping: dict) -> dict:
@@ -174,25 +177,108 @@ def frozen(mapping: dict) -> tuple:
     return tuple(sorted(mapping.items()))
 
 
+@st.cache_resource(show_spinner=False)
+def planner_gate() -> Gate:
+    """The server's one line for heavy work (f0, the loop's steps, Δ, the shared plans): as
+    many at once as the machine has cores, the rest wait in turn (:class:`core.gate.Gate`)."""
+    return Gate(os.cpu_count() or 1)
+
+
+def gated(work):
+    """``work()`` once the planner gate lets this session in; meanwhile its place in line."""
+    box = st.empty()
+
+    def waiting(place, running):
+        box.info(f"Waiting for the planner: **{place}** in line ({running} plan(s) running; "
+                 f"{planner_gate().slots} run at once on this server).")
+
+    with planner_gate().hold(waiting):
+        box.empty()
+        return work()
+
+
+def server_status() -> str:
+    """One line on the shared server: plans running and waiting, the server's memory."""
+    import psutil
+
+    gate = planner_gate()
+    rss = psutil.Process().memory_info().rss / 2 ** 20
+    return (f"Server: {gate.running} plan(s) running, {gate.waiting} waiting "
+            f"({gate.slots} at once); memory {rss:,.0f} MB")
+
+
+@st.cache_resource(show_spinner=False)
+def _finished_keys() -> set:
+    return set()  # the finished plans computed so far on this server
+
+
 @st.cache_resource(show_spinner=False, max_entries=8)
 def finished_plan(part_key, _part, _world, settings_key: tuple, seed: int) -> FeedbackLoop:
     """The whole plan (f0, then Γ, Λ, g_k to the switch K) for a part and settings, run once
-    per server. It is finished, so sessions may share it: nothing can step it further."""
-    loop = FeedbackLoop(_part, _world, dict(settings_key), seed=seed)
-    loop.run()
+    per server and slimmed, and kept on disk for the next server
+    (:func:`core.plan_cache.finished`). It is finished, so sessions may share it: nothing
+    can step it further."""
+    loop = plan_cache.finished(_part, _world, dict(settings_key), seed)
+    _finished_keys().add((part_key, settings_key, seed))
     return loop
+
+
+def shared_key(part, source) -> tuple:
+    """The caches' name of a part from ``source`` (a session's ``source``) at its placement."""
+    name = hashlib.sha1(source[1]).hexdigest() if source[0] == "upload" else source[1]
+    return (source[0], name, source[-1] if source[0] == "upload" else None,
+            tuple(np.round(part.placement, 9).ravel()))
 
 
 def the_loop():
     """(loop, shared): the session's own plan, else the finished plan of the session's part
-    and settings (computed once with a spinner and cached), so every page opened straight from
-    its URL shows real results."""
+    and settings (computed once per server through the planner gate, or read from disk), so
+    every page opened straight from its URL shows real results."""
     own = st.session_state.get("loop")
     if own is not None:
         return own, False
     part, world, key = current()
-    with st.spinner(f"Planning {part.name} to the switch K (once; cached for every page)..."):
-        return finished_plan(key, part, world, plan_settings(), seed()), True
+    wanted = (key, plan_settings(), seed())
+    if wanted in _finished_keys():
+        return finished_plan(*wanted[:1], part, world, *wanted[1:]), True
+    with st.spinner(f"Planning {part.name} to the switch K (once; shared by every page)..."):
+        return gated(lambda: finished_plan(key, part, world, *wanted[1:])), True
+
+
+def plan_key() -> tuple:
+    """The name of the finished plan the session's current part, settings and seed make."""
+    return current()[2], plan_settings(), seed()
+
+
+def finished_if_known(name: tuple):
+    """The server's finished plan named ``name`` (:func:`plan_key`) if it has one, else None:
+    a session's own loop run from V0 with the same part, settings and seed ends exactly so
+    (the loop is deterministic), so it can take that one instead of planning it again."""
+    if name not in _finished_keys():
+        return None
+    part, world, _ = current()
+    return finished_plan(name[0], part, world, *name[1:])
+
+
+def warm_up(names: tuple) -> None:
+    """Compute the finished plans of the sample parts ``names`` at the app's starting settings
+    and seed 0 in the background (through the planner gate), once per server, so that no
+    first visitor waits for them."""
+    _warming(tuple(names))
+
+
+@st.cache_resource(show_spinner=False)
+def _warming(names: tuple) -> threading.Thread:
+    def work():
+        for name in names:
+            part, world = plan_cache.app_start(name)
+            with planner_gate().hold():
+                finished_plan(shared_key(part, ("sample", name)), part, world,
+                              frozen(APP_DEFAULTS), 0)
+
+    thread = threading.Thread(target=work, name="warm-up", daemon=True)
+    thread.start()
+    return thread
 
 
 def plan_settings() -> tuple:
@@ -226,11 +312,19 @@ def stale(loop) -> list[str]:
 _MEMO: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
 
 
+MEMO_ENTRIES = 4  # results kept per plan (error maps of other settings, downloads)
+
+
 def memo(owner, key, compute):
-    """``compute()`` once per ``owner`` object (a plan) and ``key``; forgotten with the owner."""
-    table = _MEMO.setdefault(owner, {})
-    if key not in table:
+    """``compute()`` once per ``owner`` object (a plan) and ``key``, the last MEMO_ENTRIES
+    keys of each owner kept; forgotten with the owner."""
+    table = _MEMO.setdefault(owner, collections.OrderedDict())
+    if key in table:
+        table.move_to_end(key)
+    else:
         table[key] = compute()
+        while len(table) > MEMO_ENTRIES:
+            table.popitem(last=False)
     return table[key]
 
 

@@ -82,7 +82,8 @@ params = (map_settings.registration, map_settings.datum_mm, map_settings.voxel_m
 try:
     with st.spinner("Δ: registering Pc onto M, thinning it, distances to M, its u..."):
         reg, base, outliers, budget = common.memo(
-            loop, ("emap", params), lambda: measured_map(loop, map_settings))
+            loop, ("emap", params),
+            lambda: common.gated(lambda: measured_map(loop, map_settings)))
 except InputError as exc:
     st.error(str(exc))
     st.stop()

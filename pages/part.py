@@ -52,11 +52,12 @@ with st.sidebar:
                                 help="STEP and glTF carry their unit; STL, OBJ, PLY and OFF "
                                      "do not (mm unless you say otherwise)")
             if file is not None:
-                data = file.getvalue()
-                if len(data) > common.MAX_UPLOAD_MB * 2 ** 20:
-                    raise InputError(f"{file.name} is {len(data) / 2 ** 20:.0f} MB; the app "
+                if file.size > common.MAX_UPLOAD_MB * 2 ** 20:  # before reading it whole
+                    raise InputError(f"{file.name} is {file.size / 2 ** 20:.0f} MB; the app "
                                      f"takes up to {common.MAX_UPLOAD_MB} MB. Decimate the mesh "
-                                     "(e.g. to under 1 M triangles) or use the command line")
+                                     f"(e.g. to under {common.UPLOAD_MAX_TRIANGLES:,} "
+                                     "triangles) or use the command line")
+                data = file.getvalue()
                 units = None if unit == "from file" else unit
                 with st.spinner(f"Loading and repairing {file.name}..."):
                     loaded = common.upload(data, file.name, units)  # raises on a bad file

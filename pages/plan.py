@@ -36,8 +36,9 @@ if buttons[0].button("Plan V0 (f0)", type="primary", key="start",
                      help="place the initial viewpoints with the current settings"):
     try:
         with st.spinner("f0 and the measurable surface..."):
-            st.session_state["loop"] = FeedbackLoop(part, world, dict(common.values()),
-                                                    seed=common.seed())
+            st.session_state["loop"] = common.gated(lambda: FeedbackLoop(
+                part, world, dict(common.values()), seed=common.seed()))
+            st.session_state["loop_key"] = common.plan_key()
     except InputError as exc:
         st.error(str(exc))
 if buttons[3].button("Reset", key="reset", help="drop this session's plan"):
@@ -54,15 +55,29 @@ title = loop.robot.title  # the arm this plan was made for
 try:
     if buttons[1].button("Next iteration", disabled=not open_switch, key="step"):
         with st.status(f"Iteration k = {len(loop.records)}: Γ, Λ, g_k ...") as status:
-            record = loop.step()
+            record = common.gated(loop.step)
+            loop.slim()  # the session keeps what the pages show
             status.update(label=f"k = {record.k}: Q = {record.q:.4f}", state="complete")
     if buttons[2].button("Run to convergence", disabled=not open_switch, key="run"):
-        bar = st.progress(0.0, text="running ...")
-        while loop.stop is None:
-            record = loop.step()
-            bar.progress(min(1.0, (record.k + 1) / (loop.settings.max_iter + 1)),
-                         text=f"k = {record.k}: Q = {record.q:.4f}, {record.viewpoints} views")
-        bar.empty()
+        known = (common.finished_if_known(st.session_state.get("loop_key"))
+                 if not loop.records else None)
+        if known is not None:  # this very run (same part, settings, seed) is on the server
+            st.session_state["loop"] = loop = known
+            st.toast("The server had run this very plan to the end (same part, settings and "
+                     "seed): it is shown at once.")
+        else:
+            bar = st.progress(0.0, text="running ...")
+
+            def run():  # the whole run holds its place: the first in line finishes first
+                while loop.stop is None:
+                    record = loop.step()
+                    loop.slim()
+                    bar.progress(min(1.0, (record.k + 1) / (loop.settings.max_iter + 1)),
+                                 text=f"k = {record.k}: Q = {record.q:.4f}, "
+                                      f"{record.viewpoints} views")
+
+            common.gated(run)
+            bar.empty()
 except InputError as exc:
     st.error(str(exc))
 

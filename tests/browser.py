@@ -24,6 +24,9 @@ LAUNCH_ARGS = ["--no-sandbox", "--disable-background-networking", "--disable-com
                "--use-angle=swiftshader"]
 
 
+SERVER_PIDS: dict[str, int] = {}  # url -> the app server's process, for memory readings
+
+
 def free_port() -> int:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
@@ -31,15 +34,21 @@ def free_port() -> int:
 
 
 @contextlib.contextmanager
-def app_server(timeout_s: float = 90.0):
-    """Run ``streamlit run app.py`` on a free loopback port; yield its URL; stop it after."""
+def app_server(timeout_s: float = 90.0, warm_up: str = "none", options=()):
+    """Run ``streamlit run app.py`` on a free loopback port; yield its URL; stop it after.
+
+    ``warm_up`` is the app's PLANNER_WARM_UP (none: no background plans of its own);
+    ``options`` more ``--server.x value`` pairs."""
     port = free_port()
     proc = subprocess.Popen(
         [sys.executable, "-m", "streamlit", "run", "app.py", "--server.headless", "true",
          "--server.port", str(port), "--server.address", "127.0.0.1",
-         "--browser.gatherUsageStats", "false", "--server.fileWatcherType", "none"],
-        cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, start_new_session=True)
+         "--browser.gatherUsageStats", "false", "--server.fileWatcherType", "none",
+         *options],
+        cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, start_new_session=True,
+        env={**os.environ, "PLANNER_WARM_UP": warm_up})
     url = f"http://127.0.0.1:{port}"
+    SERVER_PIDS[url] = proc.pid
     try:
         deadline = time.monotonic() + timeout_s
         while True:

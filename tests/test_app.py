@@ -3,6 +3,7 @@ two sessions side by side."""
 
 import base64
 import json
+import os
 from pathlib import Path
 
 import numpy as np
@@ -10,6 +11,7 @@ import pytest
 from streamlit.testing.v1 import AppTest
 
 APP = str(Path(__file__).resolve().parent.parent / "app.py")
+os.environ["PLANNER_WARM_UP"] = "none"  # no background plans of the app's own while testing
 QUICK = {"tc.resolution_px": (320, 256)}  # a small camera so whole plans take seconds
 
 

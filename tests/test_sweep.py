@@ -153,3 +153,38 @@ def test_the_sweep_command_records_a_failed_point_and_goes_on(tmp_path):
     with (tmp_path / "sweep.csv").open() as f:
         assert [r["status"] for r in csv.DictReader(f)] == ["error", "ok"]
     assert (tmp_path / "sweep.html").stat().st_size > 0
+
+
+def test_a_point_whose_worker_is_killed_is_recorded_failed_and_the_rest_finish():
+    import os
+    import signal
+    import threading
+    import time
+
+    heavy = settings.parse_assignments(["tc.resolution_px=160x128", "loop.max_iter=1"])
+    points = sweep.sweep_points(["step_block"], sweep.parse_grid(["tc.standoff_mm=550,650"]),
+                                heavy, seed=1)
+    with sweep.dask_client(workers=2) as client:
+        pids = client.run(os.getpid)  # worker address -> its process
+        killed = []
+
+        def kill_one_busy_worker():
+            deadline = time.monotonic() + 60
+            while time.monotonic() < deadline and not killed:
+                busy = [w for w, tasks in client.processing().items() if tasks]
+                if len(busy) == 2:  # both points are running: kill the first one's worker
+                    time.sleep(0.5)
+                    killed.append(pids[busy[0]])
+                    os.kill(pids[busy[0]], signal.SIGKILL)
+                time.sleep(0.1)
+
+        killer = threading.Thread(target=kill_one_busy_worker)
+        killer.start()
+        rows = sweep.run_sweep(points, client=client)
+        killer.join()
+    assert killed
+    assert sorted(r["status"] for r in rows) == ["error", "ok"]
+    (dead,) = [r for r in rows if r["status"] == "error"]
+    assert "worker process died" in dead["error"] and dead["viewpoints"] is None
+    (done,) = [r for r in rows if r["status"] == "ok"]
+    assert done["viewpoints"] > 0 and done["Q"] is not None

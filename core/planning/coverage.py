@@ -76,12 +76,17 @@ def surface(part: Part, fixture_z: float | None, spacing_mm: float = 3.0, seed: 
     mesh = part.placed()
     count = int(min(MAX_SAMPLES, max(2_000, mesh.area / spacing_mm ** 2)))
     points, face = trimesh.sample.sample_surface(mesh, count, seed=seed)
+    return Surface(mesh, points, mesh.face_normals[face], face,
+                   np.full(count, mesh.area / count), ~resting_faces(mesh, fixture_z)[face],
+                   fixture_z, ray_scene(mesh))
+
+
+def ray_scene(mesh: trimesh.Trimesh) -> o3d.t.geometry.RaycastingScene:
+    """Open3D's ray-casting scene (its BVH) of ``mesh``."""
     scene = o3d.t.geometry.RaycastingScene()
     scene.add_triangles(o3d.core.Tensor(mesh.vertices.astype(np.float32)),
                         o3d.core.Tensor(mesh.faces.astype(np.uint32)))
-    return Surface(mesh, points, mesh.face_normals[face], face,
-                   np.full(count, mesh.area / count), ~resting_faces(mesh, fixture_z)[face],
-                   fixture_z, scene)
+    return scene
 
 
 def sample_graph(surf: Surface, radius_mm: float) -> scipy.sparse.csr_matrix:

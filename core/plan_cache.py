@@ -1,0 +1,105 @@
+"""Finished plans kept on disk, so a server that starts (or starts again) has them at once.
+
+A finished plan (:class:`~core.loop.FeedbackLoop` run to the switch K and slimmed) is named
+by everything that made it: the code and sample data (:func:`fingerprint`), the part's mesh
+and placement, the settings and the seed. A file is written under a temporary name and then
+renamed, so a plan killed half-way leaves nothing that looks finished.
+
+    .venv/bin/python -m core.plan_cache      # the sample parts at the app's starting settings
+"""
+
+from __future__ import annotations
+
+import functools
+import hashlib
+import os
+import pickle
+import sys
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parent.parent
+FOLDER = ROOT / "out" / "plans"  # the app's cache of finished plans
+# the settings the app starts with (the command line's default resolution is 1280x1024)
+APP_DEFAULTS = {"tc.resolution_px": (640, 512)}
+
+
+@functools.lru_cache(maxsize=1)
+def fingerprint() -> str:
+    """A digest of the code and sample data plans come from (``core/`` and ``sample_parts/``):
+    a plan cached by other code is not read back."""
+    digest = hashlib.sha1()
+    for path in sorted([*ROOT.glob("core/**/*.py"), *ROOT.glob("sample_parts/*.*")]):
+        digest.update(path.relative_to(ROOT).as_posix().encode())
+        digest.update(path.read_bytes())
+    return digest.hexdigest()
+
+
+def plan_name(part, values: dict, seed: int) -> str:
+    """The file name of the finished plan of ``part`` (placed) with ``values`` and ``seed``."""
+    digest = hashlib.sha1(fingerprint().encode())
+    digest.update(np.ascontiguousarray(part.mesh.vertices, float).tobytes())
+    digest.update(np.ascontiguousarray(part.mesh.faces, np.int64).tobytes())
+    digest.update(np.round(part.placement, 9).tobytes())
+    digest.update(repr((sorted(values.items()), int(seed))).encode())
+    return f"{part.name}-{digest.hexdigest()[:16]}.pkl"
+
+
+def write_atomic(path: Path, data: bytes) -> None:
+    """Write ``data`` to ``path`` through a temporary file in its folder and a rename."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    handle, temporary = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".part",
+                                         dir=path.parent)
+    try:
+        with os.fdopen(handle, "wb") as out:
+            out.write(data)
+        os.replace(temporary, path)
+    except BaseException:
+        Path(temporary).unlink(missing_ok=True)
+        raise
+
+
+def finished(part, world, values: dict, seed: int = 0, folder: Path | None = FOLDER):
+    """The finished, slimmed plan of ``part`` in ``world``: read from ``folder`` if it holds
+    it, else planned (f0, then Γ, Λ, g_k to the switch K) and written there. ``folder`` None:
+    no disk."""
+    from core.loop import FeedbackLoop
+
+    path = None if folder is None else Path(folder) / plan_name(part, values, seed)
+    if path is not None and path.is_file():
+        try:
+            return pickle.loads(path.read_bytes())
+        except Exception:  # a file of another library version, say: plan it again
+            path.unlink(missing_ok=True)
+    loop = FeedbackLoop(part, world, dict(values), seed=seed)
+    loop.run()
+    loop.slim()
+    if path is not None:
+        write_atomic(path, pickle.dumps(loop, protocol=pickle.HIGHEST_PROTOCOL))
+    return loop
+
+
+def app_start(name: str):
+    """(Part placed, World) of the sample ``name`` as the app starts with it."""
+    from core.samples import load_sample, placed_in_cell
+
+    part, world = load_sample(name)
+    return placed_in_cell(part, world, APP_DEFAULTS), world
+
+
+def main() -> int:
+    from core.samples import sample_names
+
+    for name in sample_names():
+        part, world = app_start(name)
+        path = FOLDER / plan_name(part, APP_DEFAULTS, 0)
+        if not path.is_file():
+            print(f"planning {name} at the app's starting settings (once) ...", file=sys.stderr)
+        finished(part, world, APP_DEFAULTS, 0)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

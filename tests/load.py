@@ -1,0 +1,154 @@
+"""Students in headless Chromium, all at once, against one app server (the load test and
+benchmarks/bench_class.py): each opens the Feedback planning page, sets a seed, plans V0,
+runs to convergence and reads the metrics."""
+
+from __future__ import annotations
+
+import asyncio
+import threading
+import time
+
+import psutil
+
+from tests.browser import CHROMIUM, LAUNCH_ARGS
+
+IDLE = "[data-testid='stApp'][data-test-script-state='notRunning']"
+
+
+async def idle(page, timeout_s: float) -> None:
+    """Wait until the session's script has finished its run."""
+    await page.wait_for_timeout(800)  # a click's rerun starts a moment after it
+    await page.wait_for_selector(IDLE, timeout=timeout_s * 1000)
+
+
+async def shown_metrics(page) -> dict:
+    """The page's st.metric values by label."""
+    out = {}
+    for box in await page.locator("[data-testid='stMetric']").all():
+        label = (await box.locator("[data-testid='stMetricLabel']").inner_text()).strip()
+        out[label] = (await box.locator("[data-testid='stMetricValue']").inner_text()).strip()
+    return out
+
+
+async def student(browser, url: str, seed: int, timeout_s: float, leave_after_s=None,
+                  resolution: str | None = None) -> dict:
+    """One student's session; times in s from its start. With ``leave_after_s`` the student
+    closes the browser that long after pressing "Run to convergence" (a disconnect mid-plan);
+    with ``resolution`` ("320x256") the student first picks it on the Sensor page."""
+    context = await browser.new_context(viewport={"width": 1300, "height": 900})
+    page = await context.new_page()
+    start = time.monotonic()
+    row = {"seed": seed}
+    try:
+        wait_ms = timeout_s * 1000  # widgets are disabled while the page runs (in line, say)
+        if resolution:
+            await page.goto(f"{url}/sensor")
+            await page.get_by_text("One measurement Γ").first.wait_for(timeout=wait_ms)
+            await idle(page, timeout_s)
+            await page.locator("[data-testid='stSelectbox']").filter(
+                has_text="Resolution").first.click(timeout=wait_ms)
+            await page.get_by_role("option", name=resolution).click(timeout=wait_ms)
+            await idle(page, timeout_s)
+            await page.locator("[data-testid='stSidebarNav'] a[href$='/plan']").first.click(
+                timeout=wait_ms)  # in the same session
+        else:
+            await page.goto(f"{url}/plan")
+        await page.get_by_text("Viewpoints and their").first.wait_for(timeout=wait_ms)
+        await idle(page, timeout_s)
+        row["first_page_s"] = time.monotonic() - start
+        seed_box = page.get_by_role("spinbutton", name="Seed")
+        await seed_box.fill(str(seed), timeout=wait_ms)
+        await seed_box.press("Enter")
+        await idle(page, timeout_s)
+        asked = time.monotonic()
+        await page.get_by_role("button", name="Plan V0 (f0)").click(timeout=wait_ms)
+        await page.get_by_text("V0 is placed").first.wait_for(timeout=wait_ms)
+        await idle(page, timeout_s)
+        if leave_after_s is not None:  # step once, so the run is this session's own
+            await page.get_by_role("button", name="Next iteration").click(timeout=wait_ms)
+            await page.get_by_text("Table 1 (the paper's columns").first.wait_for(
+                timeout=wait_ms)
+            await idle(page, timeout_s)
+        await page.get_by_role("button", name="Run to convergence").click(timeout=wait_ms)
+        if leave_after_s is not None:
+            await page.wait_for_timeout(leave_after_s * 1000)
+            row["left_s"] = time.monotonic() - start
+            return row
+        await page.get_by_text("Switch K closed").first.wait_for(timeout=wait_ms)
+        await idle(page, timeout_s)
+        row["wait_s"] = time.monotonic() - asked  # from asking for V0 to the finished plan
+        row["total_s"] = time.monotonic() - start
+        row["metrics"] = await shown_metrics(page)
+        row["converged"] = await page.get_by_text("Switch K closed").count() > 0
+        row["exceptions"] = await page.locator("[data-testid='stException']").count()
+        return row
+    finally:
+        await context.close()
+
+
+class Sampler:
+    """The server's resident memory (MB) and the browsers' CPU seconds, sampled in a thread."""
+
+    def __init__(self, server_pid: int, every_s: float = 1.0):
+        self.server = psutil.Process(server_pid)
+        self.samples: list[tuple[float, float]] = []  # (s since start, server RSS MB)
+        self.browser_cpu_s = 0.0
+        self._stop = threading.Event()
+        self._every = every_s
+        self._start = time.monotonic()
+        self._seen: dict[int, float] = {}
+        self._thread = threading.Thread(target=self._run, daemon=True)
+
+    def _rss(self) -> float:
+        return self.server.memory_info().rss / 2 ** 20
+
+    def _browsers(self):
+        for p in psutil.process_iter(["name"]):
+            if "chrom" in (p.info["name"] or "").lower():
+                yield p
+
+    def _run(self):
+        while not self._stop.is_set():
+            try:
+                self.samples.append((time.monotonic() - self._start, self._rss()))
+                for p in self._browsers():
+                    with_children = p.cpu_times()
+                    self._seen[p.pid] = with_children.user + with_children.system
+            except psutil.Error:
+                pass
+            self._stop.wait(self._every)
+
+    def __enter__(self):
+        self._thread.start()
+        return self
+
+    def __exit__(self, *exc):
+        self._stop.set()
+        self._thread.join()
+        self.browser_cpu_s = sum(self._seen.values())
+
+    @property
+    def peak_mb(self) -> float:
+        return max(r for _, r in self.samples)
+
+
+def run_class(url: str, seeds, timeout_s: float = 900.0, leavers=(),
+              resolution: str | None = None) -> list[dict]:
+    """All students (one per seed, plus those of ``leavers``, (seed, after_s) pairs that leave
+    mid-plan) at once in one headless Chromium, each in its own browser context (its own
+    Streamlit session), at the app's resolution or ``resolution``; their rows in order."""
+    from playwright.async_api import async_playwright
+
+    async def main():
+        async with async_playwright() as p:
+            browser = await p.chromium.launch(executable_path=CHROMIUM, headless=True,
+                                              args=LAUNCH_ARGS)
+            try:
+                return await asyncio.gather(
+                    *[student(browser, url, s, timeout_s, None, resolution) for s in seeds],
+                    *[student(browser, url, s, timeout_s, after, resolution)
+                      for s, after in leavers])
+            finally:
+                await browser.close()
+
+    return asyncio.run(main())

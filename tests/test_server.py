@@ -1,0 +1,140 @@
+"""What lets one server carry a class: the planner gate, uploads loaded in a child process
+with limits, slim plans that step on as before, finished plans kept on disk, bounded memos."""
+
+import pickle
+import threading
+import time
+
+import numpy as np
+import pytest
+import trimesh
+
+from core import plan_cache
+from core.errors import InputError
+from core.gate import Gate
+from core.loop import FeedbackLoop, KeptScan
+from core.part import load_isolated, load_part
+from core.samples import load_sample, placed_in_cell
+
+QUICK = {"tc.resolution_px": (320, 256)}
+
+
+def test_the_gate_lets_its_slots_in_at_once_and_the_rest_in_the_order_they_came():
+    gate, lock = Gate(slots=2), threading.Lock()
+    entered, inside, most = [], [0], [0]
+
+    def worker(n):
+        with gate.hold(poll_s=0.05):
+            with lock:
+                entered.append(n)
+                inside[0] += 1
+                most[0] = max(most[0], inside[0])
+            time.sleep(0.15)
+            with lock:
+                inside[0] -= 1
+
+    threads = []
+    for n in range(6):
+        threads.append(threading.Thread(target=worker, args=(n,)))
+        threads[-1].start()
+        time.sleep(0.02)  # they arrive in this order
+    for t in threads:
+        t.join(10)
+    assert most[0] == 2 and entered == list(range(6))
+    assert gate.running == 0 and gate.waiting == 0
+
+
+def test_a_waiter_that_goes_away_gives_up_its_place_and_the_line_moves_on():
+    gate = Gate(slots=1)
+    places, release = [], threading.Event()
+
+    def holder():
+        with gate.hold():
+            release.wait(5)
+
+    first = threading.Thread(target=holder)
+    first.start()
+    time.sleep(0.05)
+
+    def leave(place, running):
+        places.append((place, running))
+        raise KeyboardInterrupt  # the browser went away
+
+    with pytest.raises(KeyboardInterrupt):
+        with gate.hold(leave):
+            pass
+    assert places == [(1, 1)] and gate.waiting == 0
+    release.set()
+    first.join(5)
+    with gate.hold():  # nobody is left holding a place
+        assert gate.running == 1
+
+
+def test_an_upload_is_loaded_in_a_child_within_its_time_and_triangle_limits():
+    box = trimesh.creation.box((40, 30, 20)).export(file_type="stl")
+    part = load_isolated(box, name="box", file_type="stl")
+    assert part.n_triangles == load_part(box, name="box", file_type="stl").n_triangles == 12
+    with pytest.raises(InputError, match="more than the 10"):
+        load_isolated(box, name="box", file_type="stl", max_triangles=10)
+    with pytest.raises(InputError, match="is not a STL mesh file"):
+        load_isolated(b"solid? no", name="junk", file_type="stl")
+    fine = trimesh.creation.icosphere(subdivisions=6, radius=50).export(file_type="stl")
+    start = time.perf_counter()
+    with pytest.raises(InputError, match="took over 0.05 s and was stopped"):
+        load_isolated(fine, name="sphere", file_type="stl", timeout_s=0.05)
+    assert time.perf_counter() - start < 10
+
+
+@pytest.fixture(scope="module")
+def plate():
+    part, world = load_sample("two_tone_plate")
+    return placed_in_cell(part, world, QUICK), world
+
+
+def test_a_slim_plan_keeps_a_fifth_of_the_arrays_and_steps_on_exactly_as_before(plate):
+    values = {**QUICK, "loop.q_tol": 1e-6, "loop.max_iter": 2}
+    full = FeedbackLoop(*plate, values, seed=3)
+    full.step()
+    full.step()
+    slim = FeedbackLoop(*plate, values, seed=3)
+    slim.step()
+    before = sum(a.nbytes for s in slim.scans for a in vars(s).values()
+                 if isinstance(a, np.ndarray))
+    slim.slim()
+    after = sum(a.nbytes for s in slim.scans for a in vars(s).values()
+                if isinstance(a, np.ndarray))
+    assert all(isinstance(s, KeptScan) for s in slim.scans) and after < 0.3 * before
+    again = pickle.loads(pickle.dumps(slim))  # as the disk cache keeps it
+    record = again.step()
+    assert record.q == full.records[1].q and record.viewpoints == full.records[1].viewpoints
+    assert np.allclose(again.cloud_at(1), full.cloud_at(1), atol=1e-4)
+    assert np.allclose(again.sigma_at(1), full.sigma_at(1), rtol=1e-6)
+
+
+def test_a_finished_plan_is_written_once_and_read_back_the_same(plate, tmp_path,
+                                                                monkeypatch):
+    values = {**QUICK, "loop.max_iter": 0}
+    first = plan_cache.finished(*plate, values, 0, tmp_path)
+    (path,) = tmp_path.glob("*.pkl")
+    assert not list(tmp_path.glob(".*"))  # no temporary file is left
+    monkeypatch.setattr("core.loop.FeedbackLoop.run", lambda self: pytest.fail("planned again"))
+    second = plan_cache.finished(*plate, values, 0, tmp_path)
+    assert [r.q for r in second.records] == [r.q for r in first.records]
+    assert second.stop == first.stop and len(second.viewpoints) == len(first.viewpoints)
+    other = plan_cache.plan_name(plate[0], values, 1)
+    assert other != path.name  # another seed is another plan
+
+
+def test_the_pages_memo_keeps_the_last_few_results_of_each_plan():
+    from pages import common
+
+    class Plan:  # a stand-in owner (weak-referenceable)
+        pass
+
+    owner, calls = Plan(), []
+    for key in range(common.MEMO_ENTRIES + 3):
+        common.memo(owner, key, lambda: calls.append(1) or np.zeros(10))
+    assert len(common._MEMO[owner]) == common.MEMO_ENTRIES
+    common.memo(owner, common.MEMO_ENTRIES + 2, lambda: pytest.fail("computed again"))
+    del owner
+    assert not any(isinstance(o, Plan) for o in common._MEMO.keys())
