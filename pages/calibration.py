@@ -7,7 +7,10 @@ from core import sensor as instrument
 from core.calibration import TYPICAL_ERRORS
 from core.errors import InputError
 from core.figures import residual_map_figure, ripple_figure
+from pages import common
 from pages.common import calibration_for
+
+common.page_start()
 
 st.title("Sensor calibration: the reference plane, pixel to pixel")
 st.caption("A real sensor is not the ideal pinhole pair its software assumes. This one has a "

@@ -79,7 +79,8 @@ def current():
         except InputError as again:
             st.error(str(again))
             st.stop()
-    return part, world, shared_key(part, st.session_state.get("source", ("sample", DEFAULT_SAMPLE)))
+    source = st.session_state.get("source", ("sample", DEFAULT_SAMPLE))
+    return part, world, shared_key(part, source)
 
 
 def without_placement(mapping: dict) -> dict:
@@ -240,7 +241,7 @@ def the_loop():
     part, world, key = current()
     wanted = (key, plan_settings(), seed())
     if wanted in _finished_keys():
-        return finished_plan(*wanted[:1], part, world, *wanted[1:]), True
+        return finished_plan(key, part, world, *wanted[1:]), True
     with st.spinner(f"Planning {part.name} to the switch K (once; shared by every page)..."):
         return gated(lambda: finished_plan(key, part, world, *wanted[1:])), True
 
@@ -260,10 +261,24 @@ def finished_if_known(name: tuple):
     return finished_plan(name[0], part, world, *name[1:])
 
 
+def page_start() -> None:
+    """What every page does first (a page may be opened straight from its URL): start the
+    sample parts' finished plans in the background once per server (:func:`warm_up`), and
+    show the server's status (:func:`server_status`) at the foot of the sidebar."""
+    warm = os.environ.get("PLANNER_WARM_UP", "all")  # none: no background plans (tests)
+    if warm != "none":
+        from core.samples import sample_names
+
+        names = sample_names()
+        chosen = names if warm == "all" else [n for n in warm.split(",") if n in names]
+        warm_up(tuple(sorted(chosen, key=lambda n: n != DEFAULT_SAMPLE)))
+    st.sidebar.caption(server_status())
+
+
 def warm_up(names: tuple) -> None:
     """Compute the finished plans of the sample parts ``names`` at the app's starting settings
-    and seed 0 in the background (through the planner gate), once per server, so that no
-    first visitor waits for them."""
+    and seed 0 in the background (through the planner gate; read from disk where `make run`
+    planned them), once per server, so that no first visitor waits for them."""
     _warming(tuple(names))
 
 

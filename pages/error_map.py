@@ -20,6 +20,8 @@ from core.program import program_csv, robot_program
 from core.report import loop_report, measured_map
 from pages import common
 
+common.page_start()
+
 st.title("Error map E = Δ(M, Pc)")
 FILES = {"report.json": "application/json", "table1.csv": "text/csv",
          "viewpoints.csv": "text/csv", "error_map.ply": "application/octet-stream",

@@ -16,6 +16,8 @@ from core.robot import ARM_TITLES, ARMS, arm
 from core.samples import sample_names
 from pages import common
 
+common.page_start()
+
 st.title("Part M: the CAD model and its place in the robot cell")
 
 

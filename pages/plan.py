@@ -12,6 +12,8 @@ from core.figures import convergence_figure, plan_figure, robot_figure
 from core.loop import FeedbackLoop
 from pages import common
 
+common.page_start()
+
 st.title("Feedback planning: V = f0(M, TC) ∪ g_k(I)")
 part, world, key = common.current()
 

@@ -12,6 +12,8 @@ from core.scanner import CAUSE_NAMES, build_world_scene, measure
 from core.viewpoint import looking_at
 from pages import common
 
+common.page_start()
+
 st.title("Sensor and task constraints TC")
 PRESETS = {  # (Ka, Kd, Ks, n, albedo)
     "matte paint": (0.1, 0.7, 0.02, 5.0, 0.8),

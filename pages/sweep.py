@@ -9,6 +9,9 @@ from core import settings, sweep
 from core.errors import InputError
 from core.figures import sweep_figure
 from core.samples import sample_names
+from pages import common
+
+common.page_start()
 
 NONE = "(none)"
 DEFAULT_GRID = [("tc.standoff_mm", "550,650"), ("loop.w", "0.5,1"), (NONE, "")]

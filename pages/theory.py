@@ -9,6 +9,8 @@ from core import experiments, settings
 from core.errors import InputError
 from pages import common
 
+common.page_start()
+
 st.title("How it works: the paper's model with this session's numbers")
 values = common.values()
 tc = settings.build("tc", values)
