@@ -179,7 +179,7 @@ def _read_meshes(data: bytes, kind: str, name: str) -> list[trimesh.Trimesh]:
 
 def load_part(source, *, units: str | None = None, name: str | None = None,
               file_type: str | None = None, placement=None,
-              max_triangles: int = MAX_TRIANGLES) -> Part:
+              max_triangles: int | None = None) -> Part:
     """Read a CAD mesh file into M (Eqn 2.1): one part in mm with outward normals.
 
     Parameters
@@ -195,8 +195,9 @@ def load_part(source, *, units: str | None = None, name: str | None = None,
         Format, when ``source`` has no file name (bytes, upload).
     placement : (4, 4) float, optional
         Base-from-part transform (mm); identity by default.
-    max_triangles : int
-        More triangles than this are refused before the mesh is repaired.
+    max_triangles : int, optional
+        More triangles than this are refused before the mesh is repaired (default
+        MAX_TRIANGLES).
 
     Returns
     -------
@@ -235,6 +236,7 @@ def load_part(source, *, units: str | None = None, name: str | None = None,
         bad = int((~np.isfinite(vertices).all(axis=1)).sum())
         raise InputError(f"{label} has {bad} vertices with NaN or infinite coordinates; repair "
                          "or export the mesh again")
+    max_triangles = MAX_TRIANGLES if max_triangles is None else max_triangles
     if len(faces) > max_triangles:
         raise InputError(f"{label} has {len(faces):,} triangles, more than the "
                          f"{max_triangles:,} this tool plans for in reasonable time; decimate it "
@@ -272,7 +274,7 @@ def _load_in_child(connection, data, kwargs):  # the child of load_isolated
         connection.close()
 
 
-def load_isolated(data: bytes, *, timeout_s: float = 60.0, max_triangles: int = MAX_TRIANGLES,
+def load_isolated(data: bytes, *, timeout_s: float = 60.0, max_triangles: int | None = None,
                   **kwargs) -> Part:
     """:func:`load_part` of ``data`` in a child process that is stopped after ``timeout_s``.
 

@@ -27,15 +27,6 @@ AZIMUTHS = 6  # directions around the normal at each tilt but the first
 ROLLS_DEG = (0.0, 90.0, 180.0, 270.0)  # the projector to each side of the camera
 
 
-def rotate(vectors, axis, angle_deg: float) -> np.ndarray:
-    """Rotate (..., 3) ``vectors`` about the unit ``axis`` by ``angle_deg`` (Rodrigues)."""
-    axis = np.asarray(axis, float) / np.linalg.norm(axis)
-    a = math.radians(angle_deg)
-    v = np.asarray(vectors, float)
-    return (v * math.cos(a) + np.cross(axis, v) * math.sin(a)
-            + np.outer(v @ axis, axis).reshape(v.shape) * (1 - math.cos(a)))
-
-
 def _frames(normals):
     """(m, 3) float twice: two unit vectors across each unit normal of ``normals`` (m, 3)."""
     helper = np.where(np.abs(normals[:, :1]) < 0.9, [[1.0, 0, 0]], [[0.0, 1, 0]])
@@ -91,19 +82,8 @@ def cone_views(target, normal, tc: TaskConstraints, standoff_mm: float | None = 
     >>> len(cone_views([0, 0, 0], [0, 0, 1], TaskConstraints()))
     76
     """
-    return views_along(target, cone_directions(normal, tc.theta2_deg), tc, standoff_mm,
-                       rolls_deg, fixture_z, **kwargs)
-
-
-def views_along(target, directions, tc: TaskConstraints, standoff_mm: float | None = None,
-                rolls_deg=ROLLS_DEG, fixture_z: float | None = None,
-                **kwargs) -> list[Viewpoint]:
-    """Views of ``target`` (3,) mm looking along each of ``directions`` (D, 3) unit, at
-    ``standoff_mm`` (default S), in each roll of ``rolls_deg`` (up: world z made
-    perpendicular, :func:`ups`, then rolled); none whose camera is below ``fixture_z``.
-    ``kwargs`` go to each Viewpoint."""
     distance = tc.standoff_mm if standoff_mm is None else standoff_mm
-    directions = np.asarray(directions, float).reshape(-1, 3)
+    directions = cone_directions(normal, tc.theta2_deg)
     positions = np.asarray(target, float) - distance * directions
     up = ups(directions)  # then turned by each roll
     side = np.cross(directions, up)

@@ -4,8 +4,7 @@ The tessellated model is divided into patches by triangle normal; each patch get
 up (its mean normal), front (the robot cell's motion direction) and right (right-hand rule);
 the box is divided evenly into tiles the size of the field of view, and into layers where it
 is deeper than the focus range; each tile's viewpoint lies on its up line at the standoff,
-looking back down. What the tiles' views leave unmeasured is covered by the views that
-measure most of it (a greedy set cover over candidate views aimed at it).
+looking back down.
 """
 
 from __future__ import annotations
@@ -18,23 +17,18 @@ import numpy as np
 from core.constraints import TaskConstraints
 from core.errors import InputError
 from core.part import Part
-from core.planning.cone import cone_measurable, rotate, views_along
-from core.planning.coverage import Surface, measurable_many
-from core.planning.patches import direction_groups, normal_seeds, ring_directions
+from core.planning.cone import cone_measurable
+from core.planning.coverage import Surface, measurable_many, sample_graph
+from core.planning.patches import direction_groups
 from core.planning.reachable import pick
-from core.planning.setcover import greedy_cover
 from core.settings import setting
 from core.viewpoint import Viewpoint
 
 MIN_PIXELS_ACROSS = 32
 TILTS_DEG = (20.0, 35.0, 50.0, 65.0)  # tried when a tile's straight view is blocked or unreachable
-RESIDUAL_SHARE = 0.01  # residual views stop when what they could add is under this share...
-RESIDUAL_GAIN = 0.01  # ... or when none adds this share of the expected area
+ROUNDS = 3  # f0 plans again, up to this often, what the views so far leave unmeasured
+RESIDUAL_SHARE = 0.01  # ... until that is under this share of the expected area
 PRUNE_TOLERANCE = 0.002  # a view must add this share of the expected area to be kept
-ANCHOR_CELL = 0.5  # the residual's anchors: one per cell of this share of the field's width
-SCORE_SAMPLES = 2500  # residual samples the candidate views are scored on ...
-SCREEN_SAMPLES, SCREEN_KEEP = 500, 150  # ... those best on a first look at this many
-CANDIDATE_STEP_DEG = 15.0  # the residual's view directions: a cover of the sphere this fine
 
 
 @dataclasses.dataclass(frozen=True)
@@ -168,6 +162,15 @@ def tile_viewpoint(tile: Tile, tc: TaskConstraints, **kwargs) -> Viewpoint:
     return Viewpoint(position, -tile.up, tile.front, standoff_mm=height - middle[2], **kwargs)
 
 
+def rotate(vectors, axis, angle_deg: float) -> np.ndarray:
+    """Rotate (..., 3) ``vectors`` about the unit ``axis`` by ``angle_deg`` (Rodrigues)."""
+    axis = np.asarray(axis, float) / np.linalg.norm(axis)
+    a = math.radians(angle_deg)
+    v = np.asarray(vectors, float)
+    return (v * math.cos(a) + np.cross(axis, v) * math.sin(a)
+            + np.outer(v @ axis, axis).reshape(v.shape) * (1 - math.cos(a)))
+
+
 def tilted(view: Viewpoint, axes, tilts_deg=TILTS_DEG, fixture_z: float | None = None):
     """Views of ``view``'s target from its distance, tilted by ``tilts_deg`` both ways about
     each of ``axes`` (each (3,)), none below the fixture plane."""
@@ -274,23 +277,25 @@ def check_scale(mesh, tc: TaskConstraints, settings: PlanSettings) -> None:
 
 
 def _round_tiles(surf: Surface, residual, tc: TaskConstraints, settings: PlanSettings,
-                 first_patch: int = 0) -> list[Tile]:
-    """The tiles of f0's first round: the ``residual`` samples ((n,) bool) in patches by
-    normal direction (:func:`~core.planning.patches.direction_groups`, one per direction),
-    each patch's box cut into field-sized tiles (:func:`tiles`)."""
+                 first_patch: int, graph=None, min_area_mm2: float = 0.0) -> list[Tile]:
+    """The tiles of one round of f0: the ``residual`` samples ((n,) bool) in patches by
+    normal direction (:func:`~core.planning.patches.direction_groups`; one per direction, or
+    with ``graph``, the samples' adjacency, its connected parts), each patch's box cut into
+    field-sized tiles (:func:`tiles`); patches of under ``min_area_mm2`` are left out."""
     index = np.flatnonzero(residual)
+    sub = graph[index][:, index] if graph is not None else None
     cos2 = math.cos(math.radians(tc.theta2_deg))
     planned: list[Tile] = []
     for group in direction_groups(surf.normals[index], surf.weight[index],
-                                  settings.patch_angle_deg):
+                                  settings.patch_angle_deg, sub):
         samples = index[group]
         up = (surf.normals[samples] * surf.weight[samples, None]).sum(axis=0)
         if np.linalg.norm(up) < 1e-9:
             continue
         axes = patch_axes(up, settings.front)
-        samples = samples[surf.normals[samples] @ axes[2] >= cos2]  # too oblique: residual
-        if len(samples) == 0:
-            continue
+        samples = samples[surf.normals[samples] @ axes[2] >= cos2]  # too oblique: next round
+        if len(samples) == 0 or surf.weight[samples].sum() < min_area_mm2:
+            continue  # nothing left, or too small to be worth a view of its own
         # the sensor's up along front, or along right (the wrist turned a quarter) where that
         # takes fewer tiles
         patch = first_patch + len({t.patch for t in planned})
@@ -298,134 +303,6 @@ def _round_tiles(surf: Surface, residual, tc: TaskConstraints, settings: PlanSet
                    for a in (axes, np.array([-axes[1], axes[0], axes[2]]))]
         planned += min(options, key=len)
     return planned
-
-
-def residual_anchors(surf: Surface, index, tc: TaskConstraints, settings: PlanSettings,
-                     min_area_mm2: float = 0.0):
-    """Targets for the residual's candidate views: the samples ``index`` (m,) int grouped in
-    cubes of ANCHOR_CELL of the field's width and by normal direction
-    (:func:`~core.planning.patches.normal_seeds`); per group, its area-weighted centre and
-    mean normal. Groups of under ``min_area_mm2`` are left out.
-
-    Cubes and seeds are fixed in the base frame and the centres and normals are means over
-    area, so the anchors hardly move when M is tessellated finer. A view aimed at a cube's
-    centre has all of the cube within half a field of its axis.
-
-    Returns
-    -------
-    targets, normals : (a, 3) float
-        Each anchor's centre (mm, base frame; it may lie off M, inside a bore say) and unit
-        mean normal.
-    area : (a,) float
-        The residual area each anchor stands for (mm²), largest first.
-    """
-    index = np.asarray(index, int)
-    if not len(index):
-        return np.zeros((0, 3)), np.zeros((0, 3)), np.zeros(0)
-    points, normals, weight = surf.points[index], surf.normals[index], surf.weight[index]
-    cell = np.floor(points / (ANCHOR_CELL * min(tc.fov_mm))).astype(np.int64)
-    seeds = normal_seeds(normals, weight, settings.patch_angle_deg)
-    direction = np.argmax(normals @ seeds.T, axis=1)
-    _, group = np.unique(np.column_stack([cell, direction]), axis=0, return_inverse=True)
-    group = group.ravel()
-    area = np.bincount(group, weight)
-    centre = np.column_stack([np.bincount(group, weight * points[:, j]) for j in range(3)])
-    mean = np.column_stack([np.bincount(group, weight * normals[:, j]) for j in range(3)])
-    centre /= area[:, None]
-    length = np.linalg.norm(mean, axis=1)
-    keep = (area >= min_area_mm2) & (length > 1e-9 * area)
-    rank = np.argsort(-area[keep], kind="stable")
-    return (centre[keep][rank], (mean[keep] / length[keep, None])[rank],
-            area[keep][rank])
-
-
-def residual_viewpoints(surf: Surface, residual, tc: TaskConstraints, settings: PlanSettings,
-                        sensor=None, material=None, reach_test=None, require_reach: bool = False,
-                        first_id: int = 0) -> tuple[list[Viewpoint], list[int]]:
-    """Views for what f0's tiles leave unmeasured, planned by the views that measure it:
-    greedy weighted set cover (:func:`~core.planning.setcover.greedy_cover`) over candidate
-    views aimed at the residual, as the arm holds them.
-
-    The ``residual`` samples ((n,) bool: unmeasured, but some view of the candidate space
-    could measure them) get anchors (:func:`residual_anchors`); each anchor's candidates look
-    at it from the standoff S along the directions of a fixed cover of the sphere
-    (:func:`~core.planning.patches.ring_directions`, CANDIDATE_STEP_DEG apart) within 0.9·θ2
-    of its normal, the tilt limit of the loop's cone (:mod:`core.planning.cone`), in each of
-    its rolls. The arm's hold of each comes first (``reach_test``: about a millisecond a view,
-    less than its prediction); the views held are then predicted all at once (one ray batch)
-    on up to SCORE_SAMPLES residual samples spread over it, each standing for its share of
-    the residual's area (where there are over SCREEN_KEEP, only those that measure most of
-    SCREEN_SAMPLES of them). The cover takes the view that adds most unmeasured area, until what
-    the other candidates could still add is under RESIDUAL_SHARE of the expected area or
-    none adds RESIDUAL_GAIN of it (smaller gains are g_k's to find, from the defects Λ
-    measures). Fixed anchors and directions, and views chosen by the area they measure
-    rather than one per connected patch, keep the count the same when M is tessellated
-    finer (more, smaller patches of the same surface).
-
-    Parameters
-    ----------
-    residual : (n,) bool
-    reach_test : callable, optional
-        ``reach_test(viewpoint) -> Viewpoint | None``, the arm's hold of a view
-        (:class:`~core.planning.reachable.ReachTest`).
-    require_reach : bool
-        Leave out the candidates the arm refuses; otherwise they stay as they are.
-    first_id : int
-        The id of the first view returned.
-
-    Returns
-    -------
-    viewpoints : list of Viewpoint
-        ``cause="initial"``, ``k=0``, ids from ``first_id``, in the order chosen.
-    anchors : list of int
-        The anchor (of :func:`residual_anchors`, largest first) each view is aimed at.
-    """
-    weights = np.where(surf.expected, surf.weight, 0.0)
-    total = float(weights.sum())
-    index = np.flatnonzero(residual & surf.expected)
-    if not len(index) or total <= 0:
-        return [], []
-    targets, normals, _ = residual_anchors(surf, index, tc, settings, PRUNE_TOLERANCE * total)
-    candidates, aimed_at = [], []
-    sphere = ring_directions(CANDIDATE_STEP_DEG)  # fixed in the base frame, as the seeds are
-    for anchor, (target, normal) in enumerate(zip(targets, normals)):  # a few dozen
-        facing = sphere[sphere @ normal >= math.cos(math.radians(0.9 * tc.theta2_deg))]
-        for view in views_along(target, -facing, tc, fixture_z=surf.fixture_z, k=0,
-                                cause="initial"):
-            held = view if reach_test is None else reach_test(view)
-            if held is not None or not require_reach:
-                candidates.append(view if held is None else held)
-                aimed_at.append(anchor)
-    if not candidates:
-        return [], []
-    # scored on a spread subset (the samples lie in random order), each for its share of area
-    scored = index[np.linspace(0, len(index) - 1, min(len(index), SCORE_SAMPLES)).astype(int)]
-    area = float(weights[index].sum())
-    weight = surf.weight[scored] * (area / surf.weight[scored].sum())
-    if len(candidates) > SCREEN_KEEP:  # a first look on fewer samples keeps the promising
-        look = scored[np.linspace(0, len(scored) - 1, min(len(scored), SCREEN_SAMPLES))
-                      .astype(int)]
-        first = measurable_many(surf, candidates, tc, sensor, material, look) @ surf.weight[look]
-        best = np.sort(np.argsort(-first, kind="stable")[:SCREEN_KEEP])
-        candidates, aimed_at = [candidates[i] for i in best], [aimed_at[i] for i in best]
-    matrix = measurable_many(surf, candidates, tc, sensor, material, scored)
-    coverable = float(weight[matrix.any(axis=0)].sum())
-    chosen = greedy_cover(matrix, weight, (coverable - RESIDUAL_SHARE * total) / area,
-                          min_gain=RESIDUAL_GAIN * total / area)
-    return ([dataclasses.replace(candidates[i], id=first_id + n) for n, i in enumerate(chosen)],
-            [aimed_at[i] for i in chosen])
-
-
-def view_tile(surf: Surface, view: Viewpoint, samples, patch: int) -> Tile:
-    """The tile of a view planned by what it measures: its ``samples`` (k,) int in a box
-    about the view's axes (right, front = the view's up, up = −direction)."""
-    samples = np.asarray(samples, int)
-    up = -np.asarray(view.direction, float)
-    front = np.asarray(view.up, float)
-    axes = np.array([np.cross(front, up), front, up])
-    coords = surf.points[samples] @ axes.T if len(samples) else np.zeros((1, 3))
-    return Tile(patch, np.unique(surf.face[samples]), samples, axes[0], axes[1], axes[2],
-                coords.min(axis=0), coords.max(axis=0))
 
 
 def initial_viewpoints(surf: Surface, tc: TaskConstraints, settings: PlanSettings | None = None,
@@ -439,12 +316,11 @@ def initial_viewpoints(surf: Surface, tc: TaskConstraints, settings: PlanSetting
     tilted where M blocks it or the arm cannot hold it, :func:`best_view`). What those views
     are predicted to leave unmeasured but some view of the candidate space could measure
     (:func:`~core.planning.cone.cone_measurable`: a pocket's walls behind the outer walls of
-    the same direction, faces too oblique for their patch) is planned by the views that
-    measure it: greedy weighted set cover over the candidate space aimed at it, restricted
-    to views the arm holds (:func:`residual_viewpoints`). So the count of views grows with
-    the area and the number of face directions, not with the triangles: small faces (bores,
-    fillets, threads) share the tiles of their direction, and the same part tessellated
-    finer gets the same patches and much the same residual views.
+    the same direction, faces too oblique for their patch) is planned again, patch by
+    connected patch (over the samples' adjacency), in up to ROUNDS rounds, each on the
+    remaining samples only. So the count of views grows with the area and the number of face
+    directions, not with the triangles: small faces (bores, fillets, threads) share the tiles
+    of their direction, and the same part tessellated finer gets the same patches.
 
     Parameters
     ----------
@@ -465,11 +341,11 @@ def initial_viewpoints(surf: Surface, tc: TaskConstraints, settings: PlanSetting
     Returns
     -------
     viewpoints : list of Viewpoint
-        V0, ``cause="initial"``, ``k=0``, ids from 0; none below the fixture plane; views
-        that add next to nothing to the others are left out (:func:`prune`).
+        V0, ``cause="initial"``, ``k=0``, ids from 0; none below the fixture plane; a round
+        after the first keeps only views that measure something new; views that add next to
+        nothing to the others are left out (:func:`prune`).
     tiles : list of Tile
-        The tile of each viewpoint, in the same order (a residual view's: what it measures of
-        the residual, :func:`view_tile`, one patch per anchor).
+        The tile of each viewpoint, in the same order.
 
     Raises
     ------
@@ -481,37 +357,48 @@ def initial_viewpoints(surf: Surface, tc: TaskConstraints, settings: PlanSetting
     weights = np.where(surf.expected, surf.weight, 0.0)
     total = float(weights.sum())
     residual = surf.expected.copy()  # resting faces' samples are not expected
-    planned = _round_tiles(surf, residual, tc, settings)
-    if len(planned) > settings.max_viewpoints:
-        raise InputError(f"f0 needs over plan.max_viewpoints = {settings.max_viewpoints}"
-                         " viewpoints for this part; enlarge tc.fov_mm or raise the cap")
-    viewpoints, kept = [], []
-    for tile in planned:  # one small prediction per tile
-        view = tile_viewpoint(tile, tc, id=len(viewpoints), k=0, cause="initial")
-        if surf.fixture_z is not None and view.position[2] < surf.fixture_z:
-            continue  # the table is in the way: no viewpoint from below it
-        view = best_view(view, tile, surf, tc, sensor, material, reach_test, require_reach)
-        if view is not None:
-            viewpoints.append(view)
-            kept.append(tile)
-    matrix = measurable_many(surf, viewpoints, tc, sensor, material)
-    residual &= ~matrix.any(axis=0)
-    # plan again only for what some view of the candidate space sees
-    residual[residual] = cone_measurable(surf, np.flatnonzero(residual), tc, sensor, material)
-    if float(weights[residual].sum()) >= RESIDUAL_SHARE * total:
-        more, anchors = residual_viewpoints(surf, residual, tc, settings, sensor, material,
-                                            reach_test, require_reach, len(viewpoints))
-        if len(viewpoints) + len(more) > settings.max_viewpoints:
+    viewpoints, kept, rows = [], [], []
+    patches = 0
+    for round_ in range(ROUNDS):  # each round plans what the views so far leave unmeasured
+        # first by direction over the whole part; then what is left, patch by connected patch
+        if round_ == 1:
+            graph = sample_graph(surf, 2.0 * surf.spacing_mm)
+        planned = _round_tiles(surf, residual, tc, settings, patches,
+                               graph if round_ else None,
+                               PRUNE_TOLERANCE * total if round_ else 0.0)
+        patches += len({t.patch for t in planned})
+        if len(viewpoints) + len(planned) > settings.max_viewpoints:
             raise InputError(f"f0 needs over plan.max_viewpoints = {settings.max_viewpoints}"
                              " viewpoints for this part; enlarge tc.fov_mm or raise the cap")
-        seen = measurable_many(surf, more, tc, sensor, material)
-        patches = len({t.patch for t in planned})
-        viewpoints += more
-        kept += [view_tile(surf, v, np.flatnonzero(row & residual), patches + a)
-                 for v, row, a in zip(more, seen, anchors)]
-        matrix = np.vstack([matrix, seen])
+        views, held = [], []
+        for tile in planned:  # one small prediction per tile
+            view = tile_viewpoint(tile, tc, id=len(viewpoints) + len(views), k=0,
+                                  cause="initial")
+            if surf.fixture_z is not None and view.position[2] < surf.fixture_z:
+                continue  # the table is in the way: no viewpoint from below it
+            view = best_view(view, tile, surf, tc, sensor, material, reach_test,
+                             require_reach)
+            if view is not None:
+                views.append(view)
+                held.append(tile)
+        matrix = measurable_many(surf, views, tc, sensor, material)
+        if round_:  # later rounds: only views that measure what is still unmeasured
+            new = (matrix & residual) @ weights >= PRUNE_TOLERANCE * total
+            views = [v for v, n in zip(views, new) if n]
+            held = [t for t, n in zip(held, new) if n]
+            matrix = matrix[new]
+        viewpoints += views
+        kept += held
+        rows.append(matrix)
+        residual &= ~matrix.any(axis=0)
+        if round_ == 0:  # plan again only for what some view of the candidate space sees
+            residual[residual] = cone_measurable(surf, np.flatnonzero(residual), tc, sensor,
+                                                 material)
+        if float(weights[residual].sum()) < RESIDUAL_SHARE * total:
+            break
     # tiles of neighbouring patches overlap in what they see: drop the views others make
     # redundant, then number the rest
+    matrix = np.vstack(rows) if rows else np.zeros((0, len(surf.points)), bool)
     chosen = prune(viewpoints, matrix, weights) if len(viewpoints) else []
     return ([dataclasses.replace(viewpoints[i], id=n) for n, i in enumerate(chosen)],
             [kept[i] for i in chosen])

@@ -15,7 +15,7 @@ import numpy as np
 
 from core.constraints import TaskConstraints
 from core.planning.coverage import Surface, measurable_many
-from core.planning.cone import rotate
+from core.planning.initial import rotate
 from core.viewpoint import Viewpoint, looking_at
 
 
