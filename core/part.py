@@ -288,8 +288,9 @@ def load_isolated(data: bytes, *, timeout_s: float = 60.0, max_triangles: int | 
         The file's content.
     timeout_s : float
         Longest the load may take (s).
-    max_triangles : int
-        More triangles than this are refused before the mesh is repaired.
+    max_triangles : int, optional
+        More triangles than this are refused before the mesh is repaired (default
+        MAX_TRIANGLES).
     **kwargs
         ``units``, ``name``, ``file_type``, as :func:`load_part` takes them.
 
