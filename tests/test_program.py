@@ -62,11 +62,12 @@ def test_surface_no_reachable_view_measures_is_its_own_term_out_of_u(step_block_
 
 def test_a_part_moved_to_the_far_edge_of_the_table_has_more_unreachable_surface():
     near, world = resolve_part("two_tone_plate")
-    far, _ = resolve_part("two_tone_plate", values={"cell.work_point_mm": (850.0, 0.0),
-                                                    "cell.table_mm": (1600.0, 800.0)})
+    # 1.15..1.45 m out: beyond the wrist's reach, the top is held only from tilted views
+    far, _ = resolve_part("two_tone_plate", values={"cell.work_point_mm": (1300.0, 0.0),
+                                                    "cell.table_mm": (2600.0, 800.0)})
     loops = [FeedbackLoop(p, world, {**SMALL, "loop.max_iter": 0}) for p in (near, far)]
     near_share, far_share = (loop.unreachable_block["share"] for loop in loops)
-    assert far_share > max(1.5 * near_share, near_share + 0.01)  # 0.025 and 0.044 at writing
+    assert far_share > max(1.5 * near_share, near_share + 0.01)  # 0.025 and 0.075 at writing
     for loop in loops:
         loop.run()
         assert all(loop.reach(s.viewpoint).reachable for s in loop.scans)

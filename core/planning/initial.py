@@ -18,16 +18,16 @@ from core.constraints import TaskConstraints
 from core.errors import InputError
 from core.part import Part
 from core.planning.cone import cone_measurable
-from core.planning.coverage import Surface, measurable_many, sample_graph
+from core.planning.coverage import Surface, measurable_many
 from core.planning.patches import direction_groups
 from core.planning.reachable import pick
+from core.planning.residual import residual_viewpoints
 from core.settings import setting
-from core.viewpoint import Viewpoint
+from core.viewpoint import Viewpoint, sensor_frame
 
 MIN_PIXELS_ACROSS = 32
 TILTS_DEG = (20.0, 35.0, 50.0, 65.0)  # tried when a tile's straight view is blocked or unreachable
-ROUNDS = 3  # f0 plans again, up to this often, what the views so far leave unmeasured
-RESIDUAL_SHARE = 0.01  # ... until that is under this share of the expected area
+RESIDUAL_SHARE = 0.01  # f0 covers what its tiles leave until under this share of the area
 PRUNE_TOLERANCE = 0.002  # a view must add this share of the expected area to be kept
 
 
@@ -276,33 +276,38 @@ def check_scale(mesh, tc: TaskConstraints, settings: PlanSettings) -> None:
                          "raise the cap with --set plan.max_viewpoints=N")
 
 
-def _round_tiles(surf: Surface, residual, tc: TaskConstraints, settings: PlanSettings,
-                 first_patch: int, graph=None, min_area_mm2: float = 0.0) -> list[Tile]:
-    """The tiles of one round of f0: the ``residual`` samples ((n,) bool) in patches by
-    normal direction (:func:`~core.planning.patches.direction_groups`; one per direction, or
-    with ``graph``, the samples' adjacency, its connected parts), each patch's box cut into
-    field-sized tiles (:func:`tiles`); patches of under ``min_area_mm2`` are left out."""
-    index = np.flatnonzero(residual)
-    sub = graph[index][:, index] if graph is not None else None
+def _tiles(surf: Surface, index, tc: TaskConstraints, settings: PlanSettings) -> list[Tile]:
+    """The tiles of f0's first step: the samples ``index`` (n,) int in patches by normal
+    direction (:func:`~core.planning.patches.direction_groups`, one per direction wherever
+    its samples lie), each patch's box cut into field-sized tiles (:func:`tiles`)."""
     cos2 = math.cos(math.radians(tc.theta2_deg))
     planned: list[Tile] = []
     for group in direction_groups(surf.normals[index], surf.weight[index],
-                                  settings.patch_angle_deg, sub):
+                                  settings.patch_angle_deg):
         samples = index[group]
         up = (surf.normals[samples] * surf.weight[samples, None]).sum(axis=0)
         if np.linalg.norm(up) < 1e-9:
             continue
         axes = patch_axes(up, settings.front)
-        samples = samples[surf.normals[samples] @ axes[2] >= cos2]  # too oblique: next round
-        if len(samples) == 0 or surf.weight[samples].sum() < min_area_mm2:
-            continue  # nothing left, or too small to be worth a view of its own
+        samples = samples[surf.normals[samples] @ axes[2] >= cos2]  # too oblique: the residual
+        if len(samples) == 0:
+            continue
         # the sensor's up along front, or along right (the wrist turned a quarter) where that
         # takes fewer tiles
-        patch = first_patch + len({t.patch for t in planned})
+        patch = len({t.patch for t in planned})
         options = [tiles(surf, samples, patch, a, tc, settings.overlap)
                    for a in (axes, np.array([-axes[1], axes[0], axes[2]]))]
         planned += min(options, key=len)
     return planned
+
+
+def view_tile(view: Viewpoint, surf: Surface, samples, patch: int) -> Tile:
+    """The tile of a residual view: the samples (k,) int it is planned for, in its own box
+    (right, front = up, up = −direction)."""
+    axes = sensor_frame(view)[:3, :3].T * [[1], [-1], [-1]]  # rows x, −y, −z of the frame
+    coords = surf.points[samples] @ axes.T
+    return Tile(patch, np.unique(surf.face[samples]), samples, axes[0], axes[1], axes[2],
+                coords.min(axis=0), coords.max(axis=0))
 
 
 def initial_viewpoints(surf: Surface, tc: TaskConstraints, settings: PlanSettings | None = None,
@@ -316,11 +321,12 @@ def initial_viewpoints(surf: Surface, tc: TaskConstraints, settings: PlanSetting
     tilted where M blocks it or the arm cannot hold it, :func:`best_view`). What those views
     are predicted to leave unmeasured but some view of the candidate space could measure
     (:func:`~core.planning.cone.cone_measurable`: a pocket's walls behind the outer walls of
-    the same direction, faces too oblique for their patch) is planned again, patch by
-    connected patch (over the samples' adjacency), in up to ROUNDS rounds, each on the
-    remaining samples only. So the count of views grows with the area and the number of face
-    directions, not with the triangles: small faces (bores, fillets, threads) share the tiles
-    of their direction, and the same part tessellated finer gets the same patches.
+    the same direction, faces too oblique for their patch) is covered by one greedy set cover
+    over views aimed at it (:func:`~core.planning.residual.residual_viewpoints`), until under
+    RESIDUAL_SHARE of the expected area is left. So the count of views grows with the area
+    and the number of face directions, not with the triangles: small faces (bores, fillets,
+    threads) share the tiles of their direction, and the same part tessellated finer gets the
+    same patches and the same candidates.
 
     Parameters
     ----------
@@ -341,11 +347,11 @@ def initial_viewpoints(surf: Surface, tc: TaskConstraints, settings: PlanSetting
     Returns
     -------
     viewpoints : list of Viewpoint
-        V0, ``cause="initial"``, ``k=0``, ids from 0; none below the fixture plane; a round
-        after the first keeps only views that measure something new; views that add next to
-        nothing to the others are left out (:func:`prune`).
+        V0, ``cause="initial"``, ``k=0``, ids from 0; none below the fixture plane; views
+        that add next to nothing to the others are left out (:func:`prune`).
     tiles : list of Tile
-        The tile of each viewpoint, in the same order.
+        The tile of each viewpoint, in the same order (a residual view's: what it was
+        planned for, each a patch of its own).
 
     Raises
     ------
@@ -356,49 +362,35 @@ def initial_viewpoints(surf: Surface, tc: TaskConstraints, settings: PlanSetting
     check_scale(surf.mesh, tc, settings)
     weights = np.where(surf.expected, surf.weight, 0.0)
     total = float(weights.sum())
-    residual = surf.expected.copy()  # resting faces' samples are not expected
-    viewpoints, kept, rows = [], [], []
-    patches = 0
-    for round_ in range(ROUNDS):  # each round plans what the views so far leave unmeasured
-        # first by direction over the whole part; then what is left, patch by connected patch
-        if round_ == 1:
-            graph = sample_graph(surf, 2.0 * surf.spacing_mm)
-        planned = _round_tiles(surf, residual, tc, settings, patches,
-                               graph if round_ else None,
-                               PRUNE_TOLERANCE * total if round_ else 0.0)
-        patches += len({t.patch for t in planned})
-        if len(viewpoints) + len(planned) > settings.max_viewpoints:
-            raise InputError(f"f0 needs over plan.max_viewpoints = {settings.max_viewpoints}"
-                             " viewpoints for this part; enlarge tc.fov_mm or raise the cap")
-        views, held = [], []
-        for tile in planned:  # one small prediction per tile
-            view = tile_viewpoint(tile, tc, id=len(viewpoints) + len(views), k=0,
-                                  cause="initial")
-            if surf.fixture_z is not None and view.position[2] < surf.fixture_z:
-                continue  # the table is in the way: no viewpoint from below it
-            view = best_view(view, tile, surf, tc, sensor, material, reach_test,
-                             require_reach)
-            if view is not None:
-                views.append(view)
-                held.append(tile)
-        matrix = measurable_many(surf, views, tc, sensor, material)
-        if round_:  # later rounds: only views that measure what is still unmeasured
-            new = (matrix & residual) @ weights >= PRUNE_TOLERANCE * total
-            views = [v for v, n in zip(views, new) if n]
-            held = [t for t, n in zip(held, new) if n]
-            matrix = matrix[new]
-        viewpoints += views
-        kept += held
-        rows.append(matrix)
-        residual &= ~matrix.any(axis=0)
-        if round_ == 0:  # plan again only for what some view of the candidate space sees
-            residual[residual] = cone_measurable(surf, np.flatnonzero(residual), tc, sensor,
-                                                 material)
-        if float(weights[residual].sum()) < RESIDUAL_SHARE * total:
-            break
+    planned = _tiles(surf, np.flatnonzero(surf.expected), tc, settings)
+    if len(planned) > settings.max_viewpoints:
+        raise InputError(f"f0 needs over plan.max_viewpoints = {settings.max_viewpoints}"
+                         " viewpoints for this part; enlarge tc.fov_mm or raise the cap")
+    viewpoints, kept = [], []
+    for tile in planned:  # one small prediction per tile
+        view = tile_viewpoint(tile, tc, id=len(viewpoints), k=0, cause="initial")
+        if surf.fixture_z is not None and view.position[2] < surf.fixture_z:
+            continue  # the table is in the way: no viewpoint from below it
+        view = best_view(view, tile, surf, tc, sensor, material, reach_test, require_reach)
+        if view is not None:
+            viewpoints.append(view)
+            kept.append(tile)
+    matrix = measurable_many(surf, viewpoints, tc, sensor, material)
+    # what the tiles leave, where some view of the candidate space sees it
+    residual = surf.expected & ~matrix.any(axis=0)
+    residual[residual] = cone_measurable(surf, np.flatnonzero(residual), tc, sensor, material)
+    index = np.flatnonzero(residual)
+    more, seen = residual_viewpoints(surf, index, tc, sensor, material, reach_test,
+                                     require_reach, RESIDUAL_SHARE,
+                                     settings.max_viewpoints - len(viewpoints))
+    patches = len({t.patch for t in kept})
+    for i, (view, row) in enumerate(zip(more, seen)):
+        kept.append(view_tile(view, surf, index[row], patches + i))
+    if more:  # on the whole surface: a residual view sees much beside the residual
+        matrix = np.vstack([matrix, measurable_many(surf, more, tc, sensor, material)])
+    viewpoints += more
     # tiles of neighbouring patches overlap in what they see: drop the views others make
     # redundant, then number the rest
-    matrix = np.vstack(rows) if rows else np.zeros((0, len(surf.points)), bool)
     chosen = prune(viewpoints, matrix, weights) if len(viewpoints) else []
     return ([dataclasses.replace(viewpoints[i], id=n) for n, i in enumerate(chosen)],
             [kept[i] for i in chosen])

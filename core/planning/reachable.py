@@ -3,8 +3,8 @@
 f0 and g_k score candidate views by what they are predicted to measure; :func:`pick` takes the
 best one the arm reaches, as the arm would hold it. A roll about the view axis moves the
 projector to another side of the camera, so a view reached only rolled is re-predicted rolled.
-:class:`ReachTest` answers reach once per pose, warm-starting IK from the configurations it
-found last, and keeps the time it took.
+:class:`ReachTest` answers reach once per pose, from the arm's own IK seeds only (so an answer
+never depends on which views were asked before), and keeps the time it took.
 """
 
 from __future__ import annotations
@@ -17,7 +17,6 @@ from core.robot import Reach, RobotSettings, reach
 from core.viewpoint import Viewpoint, rolled
 
 KEEP_SHARE = 0.5  # a rolled view must keep this share of what the unrolled one would measure
-WARM_SEEDS = 3  # configurations of the latest reached poses tried first
 
 
 class ReachTest:
@@ -39,7 +38,6 @@ class ReachTest:
         self.mesh, self.table_z = mesh, table_z
         self._cache: dict = {}
         self._held: dict = {}
-        self._warm: list = []
         self.time_s = 0.0
         self.calls = 0
 
@@ -52,11 +50,7 @@ class ReachTest:
         key = (self.key(view), rolls)
         if key not in self._cache:
             start = time.perf_counter()
-            seeds = np.radians(self._warm[-WARM_SEEDS:]) if self._warm else None
-            result = reach(view, self.settings, self.mesh, self.table_z, rolls=rolls,
-                           seeds=seeds)
-            if result.reachable:
-                self._warm.append(result.joints_deg)
+            result = reach(view, self.settings, self.mesh, self.table_z, rolls=rolls)
             self._cache[key] = result
             self.time_s += time.perf_counter() - start
             self.calls += 1
