@@ -31,10 +31,12 @@ async def shown_metrics(page) -> dict:
 
 
 async def student(browser, url: str, seed: int, timeout_s: float, leave_after_s=None,
-                  resolution: str | None = None) -> dict:
+                  resolution: str | None = None, hold=None) -> dict:
     """One student's session; times in s from its start. With ``leave_after_s`` the student
     closes the browser that long after pressing "Run to convergence" (a disconnect mid-plan);
-    with ``resolution`` ("320x256") the student first picks it on the Sensor page."""
+    with ``resolution`` ("320x256") the student first picks it on the Sensor page. With
+    ``hold`` (a :class:`Hold`) the finished student keeps the page open, idle, until the
+    hold is released; a student whose session failed is recorded with its ``error``."""
     context = await browser.new_context(viewport={"width": 1300, "height": 900})
     page = await context.new_page()
     start = time.monotonic()
@@ -82,8 +84,32 @@ async def student(browser, url: str, seed: int, timeout_s: float, leave_after_s=
         row["converged"] = await page.get_by_text("Switch K closed").count() > 0
         row["exceptions"] = await page.locator("[data-testid='stException']").count()
         return row
+    except Exception as exc:  # noqa: BLE001 - with a hold, a failed student is a result
+        if hold is None:
+            raise
+        row["error"] = f"{type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''}"
+        return row
     finally:
+        if hold is not None:
+            hold.arrive()
+            await hold.released.wait()
         await context.close()
+
+
+class Hold:
+    """Keeps ``count`` finished students' pages open and idle until :meth:`release`:
+    ``all_arrived`` is set once every one has finished (or failed)."""
+
+    def __init__(self, count: int):
+        self.count = count
+        self.arrived = 0
+        self.all_arrived = asyncio.Event()
+        self.released = asyncio.Event()
+
+    def arrive(self) -> None:
+        self.arrived += 1
+        if self.arrived >= self.count:
+            self.all_arrived.set()
 
 
 class Sampler:
@@ -99,7 +125,7 @@ class Sampler:
         self._seen: dict[int, float] = {}
         self._thread = threading.Thread(target=self._run, daemon=True)
 
-    def _rss(self) -> float:
+    def rss_mb(self) -> float:
         return self.server.memory_info().rss / 2 ** 20
 
     def _browsers(self):
@@ -110,7 +136,7 @@ class Sampler:
     def _run(self):
         while not self._stop.is_set():
             try:
-                self.samples.append((time.monotonic() - self._start, self._rss()))
+                self.samples.append((time.monotonic() - self._start, self.rss_mb()))
                 for p in self._browsers():
                     with_children = p.cpu_times()
                     self._seen[p.pid] = with_children.user + with_children.system
@@ -133,21 +159,33 @@ class Sampler:
 
 
 def run_class(url: str, seeds, timeout_s: float = 900.0, leavers=(),
-              resolution: str | None = None) -> list[dict]:
+              resolution: str | None = None, when_idle=None) -> list[dict]:
     """All students (one per seed, plus those of ``leavers``, (seed, after_s) pairs that leave
     mid-plan) at once in one headless Chromium, each in its own browser context (its own
-    Streamlit session), at the app's resolution or ``resolution``; their rows in order."""
+    Streamlit session), at the app's resolution or ``resolution``; their rows in order.
+
+    With ``when_idle`` (a function of no arguments, run in a thread) every finished student
+    keeps the page open until all have finished; then ``when_idle()`` runs (the sessions
+    idle, each with its plan) and the pages close. Failed students are then rows with an
+    ``error`` rather than an exception."""
     from playwright.async_api import async_playwright
 
     async def main():
         async with async_playwright() as p:
             browser = await p.chromium.launch(executable_path=CHROMIUM, headless=True,
                                               args=LAUNCH_ARGS)
+            hold = Hold(len(seeds) + len(leavers)) if when_idle is not None else None
             try:
-                return await asyncio.gather(
-                    *[student(browser, url, s, timeout_s, None, resolution) for s in seeds],
-                    *[student(browser, url, s, timeout_s, after, resolution)
+                everyone = asyncio.gather(
+                    *[student(browser, url, s, timeout_s, None, resolution, hold)
+                      for s in seeds],
+                    *[student(browser, url, s, timeout_s, after, resolution, hold)
                       for s, after in leavers])
+                if hold is not None:
+                    await hold.all_arrived.wait()
+                    await asyncio.to_thread(when_idle)
+                    hold.released.set()
+                return await everyone
             finally:
                 await browser.close()
 

@@ -10,6 +10,8 @@ import numpy as np
 import pytest
 from streamlit.testing.v1 import AppTest
 
+from core.placement import UNLIKELY_PENALTY, UNLIKELY_POSE
+
 APP = str(Path(__file__).resolve().parent.parent / "app.py")
 os.environ["PLANNER_WARM_UP"] = "none"  # no background plans of the app's own while testing
 QUICK = {"tc.resolution_px": (320, 256)}  # a small camera so whole plans take seconds
@@ -154,7 +156,11 @@ def test_finding_the_best_placement_lists_the_best_five_and_applies_the_first(ap
     no_trouble(app)
     assert not app.error and any("Applied the best" in s.value for s in app.success)
     best = table_with(app, "predicted reachable coverage")
-    assert len(best) == 5 and (np.diff(best["predicted reachable coverage"]) <= 0).all()
+    # ranked by coverage to 0.01 (a pose the part hardly rests in counted 0.05 less), then
+    # by the pose's probability (core.placement._ranked)
+    unlikely = np.where(best["pose probability"] < UNLIKELY_POSE, UNLIKELY_PENALTY, 0.0)
+    ranked = (best["predicted reachable coverage"] - unlikely).round(2)
+    assert len(best) == 5 and (np.diff(ranked) <= 0).all()
     chosen = app.session_state["values"]
     assert chosen["cell.pose"] == best["pose"].iloc[0]
     assert chosen["cell.turn_deg"] == best["turn (deg)"].iloc[0]

@@ -1,0 +1,117 @@
+"""A class on one server: twenty students planning the pillar at once, in real Chromium.
+
+One app server (`streamlit run app.py`, the pillar's finished plan warmed up as `make run`
+does) and one headless Chromium on the same machine; each student is a browser context of
+its own (its own Streamlit session) that opens the Feedback planning page, sets its seed,
+plans V0 and runs to convergence at the app's resolution (``tests/load.py``). Distinct seeds
+are the worst case: no two students can share a finished plan (seed 0 is the warmed one).
+
+Per student: the first page, the wait from asking for V0 to the finished plan, the views, Q.
+For the server: resident memory every second (peak, and before the class), and with every
+student's page left open and idle at the end, what the sessions hold over the server before
+the class (an upper bound per idle session: caches and the allocator's slack count in it).
+The browsers' CPU seconds show what they took of the same two cores.
+
+    .venv/bin/python benchmarks/bench_class.py [--sessions 20] [--resolution 640x512]
+                                               [--timeout 1200] [--out FILE]
+
+Writes benchmarks/class_results.json (unless ``--out -``) and prints the Markdown rows kept
+in RESULTS.md.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import re
+import statistics
+import sys
+import time
+from pathlib import Path
+
+HERE = Path(__file__).resolve().parent
+sys.path.insert(0, str(HERE.parent))
+from tests.browser import SERVER_PIDS, app_server, browser_page, wait_until_idle  # noqa: E402
+from tests.load import Sampler, run_class  # noqa: E402
+
+
+def warm(url: str, timeout_s: float) -> float:
+    """Open the planning page once and wait until the warm-up's plan is finished; its
+    seconds."""
+    start = time.monotonic()
+    with browser_page() as page:
+        while time.monotonic() - start < timeout_s:
+            page.goto(f"{url}/plan")
+            wait_until_idle(page, timeout_ms=int(timeout_s * 1000))
+            status = page.get_by_text(re.compile("^Server: ")).first.inner_text()
+            if status.startswith("Server: 0 plan(s) running, 0 waiting"):
+                break
+            page.wait_for_timeout(3_000)
+    return time.monotonic() - start
+
+
+def main(argv=None):
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--sessions", type=int, default=20)
+    parser.add_argument("--resolution", default=None,
+                        help="picked on the Sensor page first (default: the app's, 640x512)")
+    parser.add_argument("--timeout", type=float, default=1200.0, help="per step (s)")
+    parser.add_argument("--out", default=str(HERE / "class_results.json"))
+    args = parser.parse_args(argv)
+    if args.sessions < 1:
+        print("error: --sessions must be at least 1", file=sys.stderr)
+        return 2
+    with app_server(warm_up="pillar") as url:
+        warm_s = warm(url, args.timeout)
+        idle = {}
+        with Sampler(SERVER_PIDS[url]) as memory:
+            before_mb = memory.rss_mb()
+
+            def when_idle():  # every student's page open, idle, with its plan
+                time.sleep(5.0)
+                idle["rss_mb"] = memory.rss_mb()
+
+            start = time.monotonic()
+            rows = run_class(url, list(range(args.sessions)), timeout_s=args.timeout,
+                             resolution=args.resolution, when_idle=when_idle)
+            wall_s = time.monotonic() - start
+    done = [r for r in rows if "wait_s" in r]
+    waits = [r["wait_s"] for r in done]
+    result = {
+        "sessions": args.sessions, "resolution": args.resolution or "640x512 (the app's)",
+        "cores": os.cpu_count(), "warm_up_s": round(warm_s, 1), "wall_s": round(wall_s, 1),
+        "finished": len(done),
+        "converged": sum(bool(r.get("converged")) for r in done),
+        "errors": [r for r in rows if "error" in r],
+        "wait_s": {"median": round(statistics.median(waits), 1) if waits else None,
+                   "max": round(max(waits), 1) if waits else None},
+        "first_page_s": {"median": round(statistics.median(r["first_page_s"] for r in done), 1)
+                         if done else None},
+        "server_rss_mb": {"before": round(before_mb), "peak": round(memory.peak_mb),
+                          "idle_all": round(idle.get("rss_mb", float("nan"))),
+                          "idle_per_session": round((idle.get("rss_mb", float("nan"))
+                                                     - before_mb) / args.sessions, 1)},
+        "browser_cpu_s": round(memory.browser_cpu_s),
+        "rss_series": [(round(t), round(mb)) for t, mb in memory.samples[::5]],
+        "students": [{k: (round(v, 1) if isinstance(v, float) else v) for k, v in r.items()}
+                     for r in rows],
+    }
+    if args.out != "-":
+        Path(args.out).write_text(json.dumps(result, indent=1))
+    seeds_same = len({r["metrics"].get("Viewpoints") for r in done if "metrics" in r})
+    print("| sessions | finished, converged | wait s (median / max) | first page s (median) | "
+          "wall s | server RSS MB (before / peak / all idle) | idle per session MB | "
+          "browsers' CPU s |")
+    print("|---|---|---|---|---|---|---|---|")
+    w, rss = result["wait_s"], result["server_rss_mb"]
+    print(f"| {args.sessions} | {result['finished']}, {result['converged']} | {w['median']} / "
+          f"{w['max']} | {result['first_page_s']['median']} | {result['wall_s']} | "
+          f"{rss['before']} / {rss['peak']} / {rss['idle_all']} | {rss['idle_per_session']} | "
+          f"{result['browser_cpu_s']} |")
+    print(f"distinct view counts among the finished plans: {seeds_same}")
+    return 0 if len(done) == args.sessions else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
