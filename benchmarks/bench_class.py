@@ -10,10 +10,13 @@ Per student: the first page, the wait from asking for V0 to the finished plan, t
 For the server: resident memory every second (peak, and before the class), and with every
 student's page left open and idle at the end, what the sessions hold over the server before
 the class (an upper bound per idle session: caches and the allocator's slack count in it).
-The browsers' CPU seconds show what they took of the same two cores.
+The browsers' CPU seconds show what they took of the same two cores. By default the
+browsers draw no 3D figures (``--disable-3d-apis``; the server builds and sends them all the
+same): twenty software-WebGL contexts of the plan's 3D figures took over 20 GB on this
+24 GB machine, which a class's own computers would each draw for themselves.
 
     .venv/bin/python benchmarks/bench_class.py [--sessions 20] [--resolution 640x512]
-                                               [--timeout 1200] [--out FILE]
+                                               [--timeout 1200] [--webgl] [--out FILE]
 
 Writes benchmarks/class_results.json (unless ``--out -``) and prints the Markdown rows kept
 in RESULTS.md.
@@ -57,6 +60,9 @@ def main(argv=None):
     parser.add_argument("--resolution", default=None,
                         help="picked on the Sensor page first (default: the app's, 640x512)")
     parser.add_argument("--timeout", type=float, default=1200.0, help="per step (s)")
+    parser.add_argument("--webgl", action="store_true",
+                        help="let the browsers draw the 3D figures (software WebGL: about "
+                             "1 GB of memory per student on the same machine)")
     parser.add_argument("--out", default=str(HERE / "class_results.json"))
     args = parser.parse_args(argv)
     if args.sessions < 1:
@@ -74,13 +80,15 @@ def main(argv=None):
 
             start = time.monotonic()
             rows = run_class(url, list(range(args.sessions)), timeout_s=args.timeout,
-                             resolution=args.resolution, when_idle=when_idle)
+                             resolution=args.resolution, when_idle=when_idle,
+                             webgl=args.webgl)
             wall_s = time.monotonic() - start
     done = [r for r in rows if "wait_s" in r]
     waits = [r["wait_s"] for r in done]
     result = {
         "sessions": args.sessions, "resolution": args.resolution or "640x512 (the app's)",
-        "cores": os.cpu_count(), "warm_up_s": round(warm_s, 1), "wall_s": round(wall_s, 1),
+        "cores": os.cpu_count(), "webgl": args.webgl, "warm_up_s": round(warm_s, 1),
+        "wall_s": round(wall_s, 1),
         "finished": len(done),
         "converged": sum(bool(r.get("converged")) for r in done),
         "errors": [r for r in rows if "error" in r],

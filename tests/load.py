@@ -44,7 +44,7 @@ async def student(browser, url: str, seed: int, timeout_s: float, leave_after_s=
     try:
         wait_ms = timeout_s * 1000  # widgets are disabled while the page runs (in line, say)
         if resolution:
-            await page.goto(f"{url}/sensor")
+            await page.goto(f"{url}/sensor", timeout=wait_ms)
             await page.get_by_text("One measurement Γ").first.wait_for(timeout=wait_ms)
             await idle(page, timeout_s)
             await page.locator("[data-testid='stSelectbox']").filter(
@@ -54,7 +54,7 @@ async def student(browser, url: str, seed: int, timeout_s: float, leave_after_s=
             await page.locator("[data-testid='stSidebarNav'] a[href$='/plan']").first.click(
                 timeout=wait_ms)  # in the same session
         else:
-            await page.goto(f"{url}/plan")
+            await page.goto(f"{url}/plan", timeout=wait_ms)
         await page.get_by_text("Viewpoints and their").first.wait_for(timeout=wait_ms)
         await idle(page, timeout_s)
         row["first_page_s"] = time.monotonic() - start
@@ -159,7 +159,7 @@ class Sampler:
 
 
 def run_class(url: str, seeds, timeout_s: float = 900.0, leavers=(),
-              resolution: str | None = None, when_idle=None) -> list[dict]:
+              resolution: str | None = None, when_idle=None, webgl: bool = True) -> list[dict]:
     """All students (one per seed, plus those of ``leavers``, (seed, after_s) pairs that leave
     mid-plan) at once in one headless Chromium, each in its own browser context (its own
     Streamlit session), at the app's resolution or ``resolution``; their rows in order.
@@ -167,13 +167,16 @@ def run_class(url: str, seeds, timeout_s: float = 900.0, leavers=(),
     With ``when_idle`` (a function of no arguments, run in a thread) every finished student
     keeps the page open until all have finished; then ``when_idle()`` runs (the sessions
     idle, each with its plan) and the pages close. Failed students are then rows with an
-    ``error`` rather than an exception."""
+    ``error`` rather than an exception. Without ``webgl`` the browser draws no 3D figures
+    (the server sends them all the same): twenty software-WebGL contexts of plotly's 3D
+    figures take more memory than a 24 GB machine has beside the server."""
     from playwright.async_api import async_playwright
 
     async def main():
         async with async_playwright() as p:
-            browser = await p.chromium.launch(executable_path=CHROMIUM, headless=True,
-                                              args=LAUNCH_ARGS)
+            browser = await p.chromium.launch(
+                executable_path=CHROMIUM, headless=True,
+                args=LAUNCH_ARGS + ([] if webgl else ["--disable-3d-apis"]))
             hold = Hold(len(seeds) + len(leavers)) if when_idle is not None else None
             try:
                 everyone = asyncio.gather(
