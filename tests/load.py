@@ -97,7 +97,7 @@ async def student(browser, url: str, seed: int, timeout_s: float, leave_after_s=
 
 
 class Hold:
-    """Keeps ``count`` finished students' pages open and idle until :meth:`release`:
+    """Keeps ``count`` finished students' pages open and idle until ``released`` is set;
     ``all_arrived`` is set once every one has finished (or failed)."""
 
     def __init__(self, count: int):
