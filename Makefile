@@ -18,8 +18,10 @@ run: setup-run
 	$(VENV)/bin/streamlit run app.py --server.headless true --server.port $(PORT) \
 		--browser.gatherUsageStats false
 
+# two workers (pytest-xdist), a test file each at a time: a file's shared fixtures (a server,
+# a class of students, a Dask cluster) stay in one process
 test: setup-test
-	$(PY) -m pytest -q
+	$(PY) -m pytest -q -n 2 --dist loadfile
 
 bench: setup-run
 	$(PY) benchmarks/bench_part.py

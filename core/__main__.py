@@ -295,7 +295,10 @@ def _sweep(args) -> None:
             "grid": {k: [settings.format_value(v) for v in vs] for k, vs in grid.items()},
             "settings": {k: settings.format_value(v) for k, v in values.items()}}
     with staged(out, last="sweep.json") as folder:
-        sweep.write_sweep(folder, rows, meta, colour_by=next(iter(grid), None))
+        sweep.write_sweep(folder, rows, meta)
+        from viz.figures import write_sweep_html  # the figures layer draws the Pareto plot
+
+        write_sweep_html(folder / "sweep.html", rows, colour_by=next(iter(grid), None))
     failed = sum(r["status"] != "ok" for r in rows)
     say(f"  {len(rows)} point(s), {failed} failed, {wall:.1f} s -> {out}/sweep.csv, "
         "sweep.json, sweep.html")

@@ -28,7 +28,7 @@ from core.sensor import SensorConfig
 from core.viewpoint import sensor_frame
 
 DEFECTS = ("shadow", "reflection", "inaccuracy", "uncovered")
-ALIGN_POINTS = 100_000  # points of a scan its alignment onto Pc is fitted to, at most
+ALIGN_POINTS = 20_000  # points of a scan its alignment onto Pc is fitted to, at most
 OFFSET_MM = 2.0  # farther from the CAD surface than any as-built deviation this tool expects
 # the sensor's cause of a lost pixel -> the defect class g_k answers it with
 DEFECT_OF_CAUSE = {SHADOW: "shadow", GRAZING: "shadow", GLARE: "reflection",
@@ -338,7 +338,7 @@ def align(surf: Surface, scan: Scan, scans: list[Scan], radius_mm: float,
     (``prior_mm`` per axis, ``prior_deg``) as its prior; the points and normals move with it.
     """
     total = _totals(surf, scans, radius_mm, cache)
-    # a 6-parameter fit over thousands of samples needs no more than 100,000 of its points
+    # a 6-parameter fit over thousands of samples needs no more than 20,000 of its points
     weight, height = scan_heights(surf, scan, radius_mm,
                                   stride=max(1, len(scan.points) // ALIGN_POINTS))
     with np.errstate(invalid="ignore", divide="ignore"):

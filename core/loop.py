@@ -25,6 +25,7 @@ from core.planning.feedback import feedback_viewpoints
 from core.planning.initial import initial_viewpoints
 from core.planning.setcover import farthest_points
 from core.planning.reachable import ReachTest
+from core.planning.residual import THIN, thinned
 from core.robot import Reach
 from core.scanner import build_world_scene, measure
 from core.settings import setting
@@ -336,19 +337,22 @@ class FeedbackLoop:
         """A view of the cone aimed at sample ``anchor`` from ``standoff_mm`` that the arm
         holds, and what it measures of ``region`` ((m,) bool); (None, None) if none is.
 
-        The cone's views are judged on ``region`` (one ray batch; only those that see the
-        anchor itself), and the best roll of each direction (the arm tries the other rolls
-        itself) goes to the arm, the REACH_TRIES directions that add most in turn.
+        The cone's views that see the anchor itself are scored on ``region`` thinned to one
+        sample per cell of THIN sample spacings, each standing for its cell (one ray batch),
+        and the best roll of each direction (the arm tries the other rolls itself) goes to
+        the arm, the REACH_TRIES directions that add most in turn. The held view is then
+        predicted on the whole region.
         """
         surf, tc = self.surf, self.tc
         views = cone_views(surf.points[anchor], surf.normals[anchor], tc, standoff_mm,
                            fixture_z=surf.fixture_z, cause="uncovered")
         sees_anchor = measurable_many(surf, views, tc, self.sensor, self.material,
                                       [anchor])[:, 0]
-        seen = np.zeros((len(views), len(region)), bool)  # judged for those that see it
+        cell, first = thinned(surf.points[region], THIN * surf.spacing_mm)
+        seen = np.zeros((len(views), len(first)), bool)  # judged for those that see it
         seen[sees_anchor] = measurable_many(surf, [v for v, s in zip(views, sees_anchor) if s],
-                                            tc, self.sensor, self.material, region)
-        gains = seen @ surf.weight[region]
+                                            tc, self.sensor, self.material, region[first])
+        gains = seen @ np.bincount(cell, surf.weight[region], len(first))
         per_direction = gains.reshape(len(ROLLS_DEG), -1)
         best_roll = per_direction.argmax(axis=0)
         order = np.argsort(-per_direction.max(axis=0))[:REACH_TRIES]
@@ -357,8 +361,7 @@ class FeedbackLoop:
                 break
             held = self.reach_test(views[i])
             if held is not None:
-                return held, (seen[i] if held is views[i] else measurable(
-                    surf, held, tc, self.sensor, self.material, region))
+                return held, measurable(surf, held, tc, self.sensor, self.material, region)
         return None, None
 
     def _share(self, mask) -> float:

@@ -22,8 +22,37 @@ import numpy as np
 
 ROOT = Path(__file__).resolve().parent.parent
 FOLDER = ROOT / "out" / "plans"  # the app's cache of finished plans
-# the settings the app starts with (the command line's default resolution is 1280x1024)
-APP_DEFAULTS = {"tc.resolution_px": (640, 512)}
+START_RESOLUTION = "640x512"  # the app's camera (the command line's default is 1280x1024)
+
+
+def app_defaults(environ=os.environ) -> dict:
+    """The settings the app starts with: ``tc.resolution_px`` 640 x 512, or the server's
+    ``PLANNER_RESOLUTION`` (320x256, say: a class on a small server, the browser tests).
+
+    >>> app_defaults({"PLANNER_RESOLUTION": "320x256"})
+    {'tc.resolution_px': (320, 256)}
+
+    Raises
+    ------
+    InputError
+        A value that is not a resolution the sensor can use.
+    """
+    from core import settings
+    from core.errors import InputError
+
+    text = environ.get("PLANNER_RESOLUTION", "").strip() or START_RESOLUTION
+    try:
+        values = settings.parse_assignments([f"tc.resolution_px={text}"])
+        settings.build("tc", values)
+    except InputError as exc:
+        raise InputError(f"PLANNER_RESOLUTION={text!r}: {exc}") from None
+    return values
+
+
+try:
+    APP_DEFAULTS, START_ERROR = app_defaults(), None
+except Exception as exc:  # an InputError; said by `make run` (main) and on every page
+    APP_DEFAULTS, START_ERROR = app_defaults({}), f"{exc}; unset it or give WxH, e.g. 320x256"
 
 
 @functools.lru_cache(maxsize=1)
@@ -92,6 +121,9 @@ def app_start(name: str):
 def main() -> int:
     from core.samples import sample_names
 
+    if START_ERROR:
+        print(f"error: {START_ERROR}", file=sys.stderr)
+        return 2
     for name in sample_names():
         part, world = app_start(name)
         path = FOLDER / plan_name(part, APP_DEFAULTS, 0)

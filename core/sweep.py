@@ -312,21 +312,19 @@ def _columns(rows) -> list[str]:
     return [c for c in rows[0] if c != "traceback"] if rows else ["index", "part"]
 
 
-def write_sweep(out: str | Path, rows: typing.Sequence[dict], meta: dict | None = None,
-                colour_by: str | None = None) -> dict[str, Path]:
-    """Write DIR/sweep.csv, DIR/sweep.json (the same rows, with ``meta``) and DIR/sweep.html
-    (the Pareto front of viewpoints against coverage, coloured by ``colour_by``).
+def write_sweep(out: str | Path, rows: typing.Sequence[dict], meta: dict | None = None
+                ) -> dict[str, Path]:
+    """Write DIR/sweep.csv and DIR/sweep.json (the same rows, with ``meta``); the Pareto plot
+    DIR/sweep.html is the figures layer's (:func:`viz.figures.write_sweep_html`).
 
     Returns
     -------
     dict
-        The paths by kind: ``csv``, ``json``, ``html``.
+        The paths by kind: ``csv``, ``json``.
     """
-    from core.figures import sweep_figure
-
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    paths = {"csv": out / "sweep.csv", "json": out / "sweep.json", "html": out / "sweep.html"}
+    paths = {"csv": out / "sweep.csv", "json": out / "sweep.json"}
     paths["csv"].write_text(sweep_csv(rows))
     columns = _columns(rows)
     failures = [{"index": r["index"], "error": r["error"], "traceback": r["traceback"]}
@@ -334,5 +332,4 @@ def write_sweep(out: str | Path, rows: typing.Sequence[dict], meta: dict | None 
     data = {**(meta or {}), "rows": [{c: r[c] for c in columns} for r in rows],
             "failures": failures}
     paths["json"].write_text(json.dumps(data, indent=2) + "\n")
-    sweep_figure(rows, colour_by).write_html(paths["html"], include_plotlyjs=True)
     return paths

@@ -6,9 +6,9 @@ import streamlit as st
 from core import sensor as instrument
 from core.calibration import TYPICAL_ERRORS
 from core.errors import InputError
-from core.figures import residual_map_figure, ripple_figure
 from pages import common
 from pages.common import calibration_for
+from viz.figures import residual_map_figure, ripple_figure
 
 common.page_start()
 

@@ -265,6 +265,9 @@ def page_start() -> None:
     """What every page does first (a page may be opened straight from its URL): start the
     sample parts' finished plans in the background once per server (:func:`warm_up`), and
     show the server's status (:func:`server_status`) at the foot of the sidebar."""
+    if plan_cache.START_ERROR:  # the server's PLANNER_RESOLUTION: the app starts at 640x512
+        st.error(f"{plan_cache.START_ERROR}. The app uses 640x512 until the server is started "
+                 "again.")
     warm = os.environ.get("PLANNER_WARM_UP", "all")  # none: no background plans (tests)
     if warm != "none":
         from core.samples import sample_names

@@ -14,11 +14,11 @@ import streamlit as st
 from core import settings, uncertainty
 from core.error_map import rms_vs_truth
 from core.errors import InputError
-from core.figures import error_map_figure, histogram_figure
 from core.planning.patches import segment
 from core.program import program_csv, robot_program
 from core.report import loop_report, measured_map
 from pages import common
+from viz.figures import error_map_figure, histogram_figure
 
 common.page_start()
 

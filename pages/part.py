@@ -9,12 +9,12 @@ import streamlit as st
 from core import settings
 from core.cell import stable_poses
 from core.errors import InputError
-from core.figures import part_figure, robot_figure
 from core.part import FORMATS
 from core.planning.patches import segment
 from core.robot import ARM_TITLES, ARMS, arm
 from core.samples import sample_names
 from pages import common
+from viz.figures import part_figure, robot_figure
 
 common.page_start()
 

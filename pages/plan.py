@@ -8,9 +8,9 @@ import streamlit as st
 from core import settings
 from core.errors import InputError
 from core.export import TABLE1_COLUMNS
-from core.figures import convergence_figure, plan_figure, robot_figure
 from core.loop import FeedbackLoop
 from pages import common
+from viz.figures import convergence_figure, plan_figure, robot_figure
 
 common.page_start()
 

@@ -7,9 +7,9 @@ import streamlit as st
 
 from core import settings, sweep
 from core.errors import InputError
-from core.figures import sweep_figure
 from core.samples import sample_names
 from pages import common
+from viz.figures import sweep_figure
 
 common.page_start()
 

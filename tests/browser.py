@@ -34,11 +34,13 @@ def free_port() -> int:
 
 
 @contextlib.contextmanager
-def app_server(timeout_s: float = 90.0, warm_up: str = "none", options=()):
+def app_server(timeout_s: float = 90.0, warm_up: str = "none", options=(),
+               resolution: str | None = None):
     """Run ``streamlit run app.py`` on a free loopback port; yield its URL; stop it after.
 
     ``warm_up`` is the app's PLANNER_WARM_UP (none: no background plans of its own);
-    ``options`` more ``--server.x value`` pairs."""
+    ``options`` more ``--server.x value`` pairs; ``resolution`` ("320x256") the camera the
+    app starts with (PLANNER_RESOLUTION; else the app's own)."""
     port = free_port()
     proc = subprocess.Popen(
         [sys.executable, "-m", "streamlit", "run", "app.py", "--server.headless", "true",
@@ -46,7 +48,8 @@ def app_server(timeout_s: float = 90.0, warm_up: str = "none", options=()):
          "--browser.gatherUsageStats", "false", "--server.fileWatcherType", "none",
          *options],
         cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, start_new_session=True,
-        env={**os.environ, "PLANNER_WARM_UP": warm_up})
+        env={**os.environ, "PLANNER_WARM_UP": warm_up,
+             **({"PLANNER_RESOLUTION": resolution} if resolution else {})})
     url = f"http://127.0.0.1:{port}"
     SERVER_PIDS[url] = proc.pid
     try:
@@ -73,14 +76,16 @@ def app_server(timeout_s: float = 90.0, warm_up: str = "none", options=()):
 
 
 @contextlib.contextmanager
-def browser_page(width: int = 1400, height: int = 1000):
-    """A Playwright page in Debian's headless Chromium (never a downloaded browser)."""
+def browser_page(width: int = 1400, height: int = 1000, webgl: bool = True):
+    """A Playwright page in Debian's headless Chromium (never a downloaded browser); without
+    ``webgl`` it draws no 3D figures (the server sends them all the same)."""
     from playwright.sync_api import sync_playwright
 
     if not Path(CHROMIUM).exists():
         raise RuntimeError(f"{CHROMIUM} is missing: `make test` installs Debian's chromium")
     with sync_playwright() as p:
-        browser = p.chromium.launch(executable_path=CHROMIUM, headless=True, args=LAUNCH_ARGS)
+        browser = p.chromium.launch(executable_path=CHROMIUM, headless=True,
+                                    args=LAUNCH_ARGS + ([] if webgl else ["--disable-3d-apis"]))
         try:
             page = browser.new_page(viewport={"width": width, "height": height})
             yield page

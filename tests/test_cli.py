@@ -1,5 +1,6 @@
 """The command line: listings exit 0; bad input exits 2 with one `error:` line."""
 
+import contextlib
 import json
 import subprocess
 import sys
@@ -8,12 +9,25 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from core.__main__ import main
+
 ROOT = Path(__file__).resolve().parent.parent
 
 
 def run(*args):
     return subprocess.run([sys.executable, "-m", "core", *args], cwd=ROOT, capture_output=True,
                           text=True, timeout=120)
+
+
+def run_here(capfd, *args):
+    """The same command line run by ``core.__main__.main`` in this process, its output read
+    at the file descriptors (``capfd``: what C libraries write too): for input that is
+    refused, where a new process would spend its seconds importing the libraries."""
+    capfd.readouterr()
+    with contextlib.chdir(ROOT):
+        code = main(list(args))
+    out, err = capfd.readouterr()
+    return subprocess.CompletedProcess(args, code, out, err)
 
 
 def test_parts_lists_every_sample_with_triangles_and_size():
@@ -108,8 +122,8 @@ def test_scan_is_repeatable_with_a_seed(tmp_path):
     (("--set", "world.pose_error_mm=-1"), "world.pose_error_mm"),
     (("--resolution", "10x10"), "too small to measure"),
 ])
-def test_scan_bad_input_exits_2_with_one_error_line(args, message):
-    result = run("scan", "step_block", "--quiet", *args)
+def test_scan_bad_input_exits_2_with_one_error_line(args, message, capfd):
+    result = run_here(capfd, "scan", "step_block", "--quiet", *args)
     assert result.returncode == 2
     lines = result.stderr.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith("error: ") and message in lines[0]
@@ -127,8 +141,8 @@ def test_views_writes_v0_and_compares_with_the_baseline(tmp_path):
     assert all(517.0 <= s <= 714.0 for s in standoffs) and 600.0 in standoffs
 
 
-def test_views_with_a_field_needing_thousands_of_views_says_how_to_fix_it():
-    result = run("views", "pillar", "--set", "tc.fov_mm=5x4")
+def test_views_with_a_field_needing_thousands_of_views_says_how_to_fix_it(capfd):
+    result = run_here(capfd, "views", "pillar", "--set", "tc.fov_mm=5x4")
     assert result.returncode == 2 and "plan.max_viewpoints" in result.stderr
     assert len(result.stderr.strip().splitlines()) == 1
 
@@ -231,8 +245,8 @@ def test_plan_writes_report_table1_and_viewpoints_and_repeats_with_a_seed(tmp_pa
     (("pillar", "--set", "map.tolerance_mm=-0.1"), "map.tolerance_mm"),
     (("pillar", "--set", "map.colours=rainbow"), "map.colours"),
 ])
-def test_plan_bad_input_exits_2_with_one_error_line(args, message):
-    result = run("plan", *args, "--quiet")
+def test_plan_bad_input_exits_2_with_one_error_line(args, message, capfd):
+    result = run_here(capfd, "plan", *args, "--quiet")
     assert result.returncode == 2
     lines = result.stderr.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith("error: ") and message in lines[0]
@@ -320,8 +334,8 @@ def test_experiment_table1_runs_to_the_set_point_beside_the_papers_rows(tmp_path
     (("fig10", "--shots", "1"), "mean of 2-256"),
     (("fig9", "--set", "tc.standoff_mm=-5"), "tc.standoff_mm"),
 ])
-def test_experiment_bad_input_exits_2_with_one_error_line(args, message):
-    result = run("experiment", *args, "--quiet")
+def test_experiment_bad_input_exits_2_with_one_error_line(args, message, capfd):
+    result = run_here(capfd, "experiment", *args, "--quiet")
     assert result.returncode == 2
     lines = result.stderr.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith("error: ") and message in lines[0]
@@ -330,7 +344,7 @@ def test_experiment_bad_input_exits_2_with_one_error_line(args, message):
 @pytest.mark.parametrize("command", [("plan", "pillar"), ("scan", "pillar"), ("views", "pillar"),
                                      ("place", "pillar"), ("calibrate",),
                                      ("experiment", "fig9")])
-def test_paths_that_cannot_be_used_exit_2_with_one_error_line(command, tmp_path):
+def test_paths_that_cannot_be_used_exit_2_with_one_error_line(command, tmp_path, capfd):
     # a file where a folder belongs, and a folder where a file belongs: one line, exit 2,
     # before any work, for every subcommand
     afile = tmp_path / "afile"
@@ -338,7 +352,7 @@ def test_paths_that_cannot_be_used_exit_2_with_one_error_line(command, tmp_path)
     for args, message in ((("--out", str(afile)), "is a file, not a folder"),
                           (("--out", str(afile / "sub")), "which is a file"),
                           (("--config", str(tmp_path)), "is a folder; name a TOML file")):
-        result = run(*command, *args, "--quiet")
+        result = run_here(capfd, *command, *args, "--quiet")
         lines = result.stderr.strip().splitlines()
         assert result.returncode == 2, (command, args, result.stderr)
         assert len(lines) == 1 and lines[0].startswith("error: ") and message in lines[0]

@@ -20,7 +20,8 @@ DRAWN_3D = {"", "sensor", "plan", "error-map"}  # pages whose first view has 3D 
 
 @pytest.fixture(scope="module")
 def server():
-    with app_server() as url, browser_page() as page:
+    # the app started at 320 x 256: what is checked is the pages in the browser, not the plans
+    with app_server(resolution="320x256") as url, browser_page() as page:
         yield url, page
 
 

@@ -13,6 +13,7 @@ from core.__main__ import main
 from core.errors import InputError
 from core.report import plan_report
 from core.samples import resolve_part
+from viz.figures import write_sweep_html
 
 ROOT = Path(__file__).resolve().parent.parent
 FIXED = settings.parse_assignments(["tc.resolution_px=160x128", "loop.max_iter=1"])
@@ -67,7 +68,8 @@ def test_one_worker_and_two_workers_give_identical_rows(points, rows_on_two_work
 
 
 def test_the_sweep_files_hold_the_same_rows_and_the_pareto_plot(rows_on_two_workers, tmp_path):
-    paths = sweep.write_sweep(tmp_path, rows_on_two_workers, {"seed": 3}, colour_by="loop.w")
+    paths = sweep.write_sweep(tmp_path, rows_on_two_workers, {"seed": 3})
+    paths["html"] = write_sweep_html(tmp_path / "sweep.html", rows_on_two_workers, "loop.w")
     with paths["csv"].open() as f:
         table = list(csv.DictReader(f))
     data = json.loads(paths["json"].read_text())

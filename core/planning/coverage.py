@@ -165,8 +165,8 @@ def measurable_many(surf: Surface, viewpoints, tc: TaskConstraints,
     (depth along the axis within D1..D2), within θ2 of the camera and θ1 of the projector
     (Eqn 2.3), seen by both (ray tests on M), and lit by the nominal material to a fringe
     modulation above the sensor's minimum without saturating the camera. The geometry is
-    judged for all views and samples at once; the ray tests go to Open3D in one batch (two
-    rays per pair kept: to the view's camera and to its projector).
+    judged for all views and samples at once; the ray tests go to Open3D in two batches (to
+    the view's camera for every pair kept, then to its projector where the camera sees).
     """
     sensor = sensor or SensorConfig()
     material = material or PhongMaterial()
@@ -182,11 +182,11 @@ def measurable_many(surf: Surface, viewpoints, tc: TaskConstraints,
             surf, viewpoints[first:first + step], tc, sensor, material, index)
         if not len(view):
             continue
-        points = surf.points[sample]
-        both = unoccluded(surf.scene, np.vstack([points, points]),
-                          np.vstack([cameras[view], projectors[view]]))
-        both = both[:len(sample)] & both[len(sample):]
-        seen[first + view[both], position[sample[both]]] = True
+        # the camera's rays first, then the projector's for the pairs whose camera sees
+        camera = unoccluded(surf.scene, surf.points[sample], cameras[view])
+        view, sample = view[camera], sample[camera]
+        lit = unoccluded(surf.scene, surf.points[sample], projectors[view])
+        seen[first + view[lit], position[sample[lit]]] = True
     return seen
 
 

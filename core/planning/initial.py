@@ -385,9 +385,9 @@ def initial_viewpoints(surf: Surface, tc: TaskConstraints, settings: PlanSetting
                                      settings.max_viewpoints - len(viewpoints))
     patches = len({t.patch for t in kept})
     for i, (view, row) in enumerate(zip(more, seen)):
-        kept.append(view_tile(view, surf, index[row], patches + i))
-    if more:  # on the whole surface: a residual view sees much beside the residual
-        matrix = np.vstack([matrix, measurable_many(surf, more, tc, sensor, material)])
+        kept.append(view_tile(view, surf, np.flatnonzero(row & residual), patches + i))
+    # on the whole surface: a residual view sees much beside the residual
+    matrix = np.vstack([matrix, seen])
     viewpoints += more
     # tiles of neighbouring patches overlap in what they see: drop the views others make
     # redundant, then number the rest

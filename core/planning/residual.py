@@ -7,7 +7,7 @@ oblique for their patch) is covered by one greedy weighted set cover over views 
 1. **Anchors.** The residual samples are binned in cubes of half the field's shorter side
    and, in each cube, by normal direction (a fixed cover of the sphere); each bin's anchor is
    its sample nearest the bin's centroid, with the bin's mean normal. A bin of under
-   ANCHOR_SHARE of the expected area (a quarter of what a view must add) gets no candidates
+   ANCHOR_SHARE of what a view must add (``stop_share`` of the expected area) gets no candidates
    of its own: its samples are scored by those of the bins around it.
 2. **Candidates.** For each anchor, views from the standoff along the directions of a fixed
    SPHERE_STEP_DEG cover of the sphere within CONE_SHARE·θ2 of its normal (and the normal
@@ -44,7 +44,7 @@ GROUP_STEP_DEG = 30.0  # spacing of the normal bins that anchors are grouped by
 CONE_SHARE = 0.9  # candidate directions lie within this share of θ2 of the anchor's normal
 BEST_FEW = 24  # candidates offered to the arm per choice, best first
 CUBE_SHARE = 0.5  # anchors' cubes: this share of the field's shorter side
-ANCHOR_SHARE = 0.0025  # bins of under this share of the expected area get no candidates of their own
+ANCHOR_SHARE = 0.25  # bins of under this share of a view's least gain get no candidates of their own
 THIN = 2.0  # candidates are scored on one sample per cell of this many sample spacings
 
 
@@ -111,21 +111,37 @@ def aimed_views(target, normal, tc: TaskConstraints, fixture_z: float | None = N
     return out
 
 
-def thinned(points, cell_mm: float) -> np.ndarray:
-    """(m,) int: the cell of side ``cell_mm`` of each of ``points`` (m, 3) mm, numbered from 0
-    in the order of their first sample: the samples candidates are scored on stand for their
-    cells."""
-    _, first, cell = np.unique(np.floor(points / cell_mm).astype(np.int64), axis=0,
-                               return_index=True, return_inverse=True)
+def thinned(points, cell_mm: float) -> tuple[np.ndarray, np.ndarray]:
+    """The cells of side ``cell_mm`` of ``points`` (m, 3) mm, numbered from 0 in the order of
+    their first sample: the samples candidates are scored on stand for their cells.
+
+    Returns
+    -------
+    cell : (m,) int
+        The cell of each point.
+    first : (c,) int
+        Each cell's first point (its index in ``points``), in cell order.
+
+    >>> cell, first = thinned(np.array([[0.5, 0, 0], [3.0, 0, 0], [0.9, 0.2, 0]]), 2.0)
+    >>> cell.tolist(), first.tolist()
+    ([0, 1, 0], [0, 1])
+    """
+    grid = np.floor(np.asarray(points, float) / cell_mm).astype(np.int64)
+    grid -= grid.min(axis=0, initial=0)
+    key = np.ravel_multi_index(grid.T, grid.max(axis=0, initial=0) + 1)  # a cube's one number
+    _, first, cell = np.unique(key, return_index=True, return_inverse=True)
+    order = np.argsort(first, kind="stable")
     rank = np.empty(len(first), int)
-    rank[np.argsort(first, kind="stable")] = np.arange(len(first))
-    return rank[cell.ravel()]
+    rank[order] = np.arange(len(first))
+    return rank[cell.ravel()], first[order]
 
 
-def candidate_matrix(surf: Surface, index, tc: TaskConstraints, sensor=None, material=None):
+def candidate_matrix(surf: Surface, index, tc: TaskConstraints, sensor=None, material=None,
+                     min_area_mm2: float = 0.0):
     """The candidates aimed at the anchors of samples ``index`` (m,) int and what each is
     predicted to measure of them, judged on one sample per cell of THIN x the samples'
-    spacing (each standing for its cell).
+    spacing (each standing for its cell). Anchors whose bins hold under ``min_area_mm2``
+    get no candidates of their own.
 
     Returns
     -------
@@ -141,11 +157,9 @@ def candidate_matrix(surf: Surface, index, tc: TaskConstraints, sensor=None, mat
     points = surf.points[index]
     chosen, normals, area = anchors(points, surf.normals[index], surf.weight[index],
                                     CUBE_SHARE * min(tc.fov_mm))
-    big = area >= ANCHOR_SHARE * surf.expected_area_mm2
+    big = area >= min_area_mm2
     chosen, normals = chosen[big], normals[big]
-    cell = thinned(points, THIN * surf.spacing_mm)
-    first = np.full(cell.max() + 1, -1)
-    first[cell[::-1]] = np.arange(len(cell))[::-1]  # each cell's first sample
+    cell, first = thinned(points, THIN * surf.spacing_mm)
     tree = scipy.spatial.cKDTree(points[first])
     reach = 0.5 * math.hypot(*tc.fov_mm)
     views, rows, columns = [], [], []
@@ -187,15 +201,16 @@ def residual_viewpoints(surf: Surface, index, tc: TaskConstraints, sensor=None, 
     -------
     views : list of Viewpoint
         As the arm holds them, in the order chosen.
-    matrix : (len(views), m) bool
-        What each is predicted to measure of ``index``.
+    matrix : (len(views), n) bool
+        What each is predicted to measure of the whole surface (of ``index`` and beyond).
     """
     index = np.asarray(index, int)
     total = float(surf.weight[surf.expected].sum())
     left = np.where(surf.expected[index], surf.weight[index], 0.0)
     if not len(index) or left.sum() < stop_share * total:
-        return [], np.zeros((0, len(index)), bool)
-    views, matrix, cell = candidate_matrix(surf, index, tc, sensor, material)
+        return [], np.zeros((0, len(surf.points)), bool)
+    views, matrix, cell = candidate_matrix(surf, index, tc, sensor, material,
+                                           ANCHOR_SHARE * stop_share * total)
     alive = np.ones(len(views), bool)
     chosen, rows = [], []
 
@@ -213,13 +228,14 @@ def residual_viewpoints(surf: Surface, index, tc: TaskConstraints, sensor=None, 
         if held is None:  # the arm holds none of these: the next best few
             alive[best] = False
             continue
-        row = seen(held)
+        whole = measurable(surf, held, tc, sensor, material)
+        row = whole[index]
         # the held view is one of these, maybe rolled: its direction is done with
         same = [np.allclose(views[i].position, held.position) for i in best]
         alive[best[same]] = False
         if row @ left <= 0:
             continue
         chosen.append(held)
-        rows.append(row)
+        rows.append(whole)
         left[row] = 0.0
-    return chosen, (np.array(rows) if rows else np.zeros((0, len(index)), bool))
+    return chosen, (np.array(rows) if rows else np.zeros((0, len(surf.points)), bool))

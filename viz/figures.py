@@ -1,6 +1,9 @@
-"""Plotly figure builders for the app: plain functions from core data to figures."""
+"""Plotly figure builders for the app and the sweep's HTML: plain functions from core data to
+figures (this layer depends on core; core never imports it)."""
 
 from __future__ import annotations
+
+from pathlib import Path
 
 import numpy as np
 import plotly.graph_objects as go
@@ -378,6 +381,13 @@ def sweep_figure(rows, colour_by: str | None = None) -> go.Figure:
                       title={"text": "Sweep: viewpoints against coverage", "font": {"size": 14}},
                       legend={"itemsizing": "constant", "orientation": "h", "y": -0.18})
     return fig
+
+
+def write_sweep_html(path, rows, colour_by: str | None = None) -> Path:
+    """Write the sweep's Pareto plot (:func:`sweep_figure`) to ``path`` as one HTML file with
+    plotly.js inside (it opens without a network)."""
+    sweep_figure(rows, colour_by).write_html(path, include_plotlyjs=True)
+    return Path(path)
 
 
 def residual_map_figure(values, title: str, limit_mm: float | None = None,

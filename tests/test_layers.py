@@ -1,0 +1,68 @@
+"""The layers point one way: core/ (the algorithms) never imports the app's layers, viz/ (the
+figures) depends on core only, and pages/ use both."""
+
+import ast
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+APP_LAYERS = {"streamlit", "plotly", "viz", "pages", "app"}
+ENTRY_POINTS = {"core/__main__.py"}  # the command line: writes sweep.html through viz
+
+
+def imports(path: Path) -> set[str]:
+    """Every module name an ``import`` in the file names, at any depth (lazy ones too)."""
+    names = set()
+    for node in ast.walk(ast.parse(path.read_text(), str(path))):
+        if isinstance(node, ast.Import):
+            names |= {alias.name for alias in node.names}
+        elif isinstance(node, ast.ImportFrom) and node.level == 0 and node.module:
+            names.add(node.module)
+    return names
+
+
+def modules(folder: str) -> list[Path]:
+    return sorted(p for p in (ROOT / folder).rglob("*.py") if "__pycache__" not in p.parts)
+
+
+def test_no_module_of_core_imports_the_app_its_figures_or_plotly():
+    found = {p.relative_to(ROOT).as_posix(): sorted(n for n in imports(p)
+                                                    if n.split(".")[0] in APP_LAYERS)
+             for p in modules("core")}
+    bad = {path: names for path, names in found.items()
+           if names and path not in ENTRY_POINTS}
+    assert not bad, bad
+    assert found["core/__main__.py"] == ["viz.figures"]  # and only where it writes sweep.html
+
+
+def test_viz_depends_on_core_only_and_never_on_the_pages():
+    names = set().union(*(imports(p) for p in modules("viz")))
+    assert not {n for n in names if n.split(".")[0] in {"streamlit", "pages", "app"}}, names
+    assert any(n.startswith("core") for n in names)
+
+
+def test_importing_every_module_of_core_brings_in_no_app_layer():
+    # in a fresh interpreter: streamlit and viz stay out, and plotly comes in only as far as
+    # Open3D itself brings it (open3d.visualization imports plotly and dash on import)
+    names = [p.relative_to(ROOT).with_suffix("").as_posix().replace("/", ".")
+             for p in modules("core")]
+    names = [n.removesuffix(".__init__") for n in names]
+    script = (
+        "import importlib, json, sys\n"
+        "import open3d\n"
+        "before = {m for m in sys.modules if m.split('.')[0] == 'plotly'}\n"
+        f"for name in {names!r}:\n"
+        "    importlib.import_module(name)\n"
+        "top = {m.split('.')[0] for m in sys.modules}\n"
+        "after = {m for m in sys.modules if m.split('.')[0] == 'plotly'}\n"
+        "print(json.dumps({'streamlit': 'streamlit' in top, 'viz': 'viz' in top,\n"
+        "                  'pages': 'pages' in top, 'plotly_more': sorted(after - before),\n"
+        "                  'modules': len(sys.modules)}))\n")
+    result = subprocess.run([sys.executable, "-c", script], cwd=ROOT, capture_output=True,
+                            text=True, timeout=300)
+    assert result.returncode == 0, result.stderr
+    seen = json.loads(result.stdout.strip().splitlines()[-1])
+    assert not seen["streamlit"] and not seen["viz"] and not seen["pages"], seen
+    assert seen["plotly_more"] == [], seen

@@ -1,0 +1,1 @@
+"""The app's figures: plotly figures built from core's data (core never imports this package)."""
