@@ -320,9 +320,10 @@ def fuse(surf: Surface, scans: list[Scan], radius_mm: float, cache: dict | None 
                         / weight, 0.0)
         residual = np.where(covered, np.sqrt(t[ROW["residual_squares"]]
                                              / np.maximum(t[ROW["count"]], 1)), 0.0)
-    return Fused(covered, sigma, height, height_sigma, np.maximum(chi2, 0.0),
-                 np.maximum(t[ROW["scans"]] - 1, 0), residual,
-                 t[[ROW["count"], ROW["height_sum"], ROW["height_squares"]]])
+    return Fused(covered=covered, sigma_mm=sigma, height_mm=height,
+                 height_sigma_mm=height_sigma, chi2=np.maximum(chi2, 0.0),
+                 dof=np.maximum(t[ROW["scans"]] - 1, 0), residual_mm=residual,
+                 spread=t[[ROW["count"], ROW["height_sum"], ROW["height_squares"]]])
 
 
 def align(surf: Surface, scan: Scan, scans: list[Scan], radius_mm: float,
@@ -518,10 +519,12 @@ def evaluate(surf: Surface, measurable: np.ndarray, scans: list[Scan], tc: TaskC
         disagreement = np.where(covered, ratio * height_sigma, 0.0)
     budget = np.sqrt(height_sigma ** 2 + disagreement ** 2 + fused.residual_mm ** 2
                      + frame_sigma_mm ** 2)
-    return Evaluation(covered, sigma, height, change, holes, inaccurate, defect_points, u, v,
-                      float(abs(complex(w * u, v))), table_sigma,
-                      int(sum(len(s.points) for s in scans)), measurable_area, hole_area,
-                      float(covered_area.sum()),
+    return Evaluation(covered=covered, sigma_mm=sigma, height_mm=height, change_mm=change,
+                      holes=holes, inaccurate=inaccurate, defect_points=defect_points, u=u,
+                      v_mm=v, q=float(abs(complex(w * u, v))), sigma=table_sigma,
+                      points=int(sum(len(s.points) for s in scans)),
+                      measurable_area_mm2=measurable_area, hole_area_mm2=hole_area,
+                      covered_area_mm2=float(covered_area.sum()),
                       measured_sigma_mm=measured_spread(surf, fused.spread),
                       height_sigma_mm=height_sigma, change_rms_mm=raw,
                       disagreement_ratio=ratio, residual_mm=fused.residual_mm, u_mm=budget)

@@ -663,7 +663,8 @@ class Reach:
 
 
 def unreachable(reason: str) -> Reach:
-    return Reach(False, None, [], 0.0, None, reason)
+    return Reach(reachable=False, joints_deg=None, solutions_deg=[], roll_deg=0.0,
+                 margin_deg=None, reason=reason)
 
 
 def tool_transform(settings: RobotSettings) -> np.ndarray:
@@ -1093,9 +1094,9 @@ def reach(viewpoint: Viewpoint, settings: RobotSettings | None = None, mesh=None
         if good:
             margins = [float(np.degrees(np.minimum(q - low, high - q).min())) for q in good]
             best = int(np.argmax(margins))
-            return Reach(True, np.round(np.degrees(good[best]), 4).tolist(),
-                         [np.round(np.degrees(q), 4).tolist() for q in good], roll,
-                         round(margins[best], 3), "ok")
+            return Reach(reachable=True, joints_deg=np.round(np.degrees(good[best]), 4).tolist(),
+                         solutions_deg=[np.round(np.degrees(q), 4).tolist() for q in good],
+                         roll_deg=roll, margin_deg=round(margins[best], 3), reason="ok")
         if last_only and (violated[:-1].any() or blocked or singular):
             break  # what fails is not the last joint's limit: no roll changes it
     if not any_solution:

@@ -76,9 +76,10 @@ def surface(part: Part, fixture_z: float | None, spacing_mm: float = 3.0, seed: 
     mesh = part.placed()
     count = int(min(MAX_SAMPLES, max(2_000, mesh.area / spacing_mm ** 2)))
     points, face = trimesh.sample.sample_surface(mesh, count, seed=seed)
-    return Surface(mesh, points, mesh.face_normals[face], face,
-                   np.full(count, mesh.area / count), ~resting_faces(mesh, fixture_z)[face],
-                   fixture_z, ray_scene(mesh))
+    return Surface(mesh=mesh, points=points, normals=mesh.face_normals[face], face=face,
+                   weight=np.full(count, mesh.area / count),
+                   expected=~resting_faces(mesh, fixture_z)[face], fixture_z=fixture_z,
+                   scene=ray_scene(mesh))
 
 
 def ray_scene(mesh: trimesh.Trimesh) -> o3d.t.geometry.RaycastingScene:

@@ -145,8 +145,9 @@ def tiles(surf: Surface, samples, patch: int, axes, tc: TaskConstraints,
     out = []
     for group in groups:  # one per non-empty tile
         held = np.unique(surf.face[samples[group]])
-        out.append(Tile(patch, held, samples[group], axes[0], axes[1], axes[2],
-                        coords[group].min(axis=0), coords[group].max(axis=0)))
+        out.append(Tile(patch=patch, faces=held, samples=samples[group], right=axes[0],
+                        front=axes[1], up=axes[2], lower=coords[group].min(axis=0),
+                        upper=coords[group].max(axis=0)))
     return out
 
 
@@ -306,8 +307,9 @@ def view_tile(view: Viewpoint, surf: Surface, samples, patch: int) -> Tile:
     (right, front = up, up = −direction)."""
     axes = sensor_frame(view)[:3, :3].T * [[1], [-1], [-1]]  # rows x, −y, −z of the frame
     coords = surf.points[samples] @ axes.T
-    return Tile(patch, np.unique(surf.face[samples]), samples, axes[0], axes[1], axes[2],
-                coords.min(axis=0), coords.max(axis=0))
+    return Tile(patch=patch, faces=np.unique(surf.face[samples]), samples=samples,
+                right=axes[0], front=axes[1], up=axes[2], lower=coords.min(axis=0),
+                upper=coords.max(axis=0))
 
 
 def initial_viewpoints(surf: Surface, tc: TaskConstraints, settings: PlanSettings | None = None,

@@ -66,7 +66,9 @@ class ReachTest:
             if result.reachable:
                 # the rolled pose is reached at roll 0 with the same joints
                 self._cache[(self.key(rolled(view, result.roll_deg)), False)] = Reach(
-                    True, result.joints_deg, result.solutions_deg, 0.0, result.margin_deg, "ok")
+                    reachable=True, joints_deg=result.joints_deg,
+                    solutions_deg=result.solutions_deg, roll_deg=0.0,
+                    margin_deg=result.margin_deg, reason="ok")
         roll = self._held[key]
         return None if roll is None else rolled(view, roll)
 

@@ -44,7 +44,7 @@ GROUP_STEP_DEG = 30.0  # spacing of the normal bins that anchors are grouped by
 CONE_SHARE = 0.9  # candidate directions lie within this share of θ2 of the anchor's normal
 BEST_FEW = 24  # candidates offered to the arm per choice, best first
 CUBE_SHARE = 0.5  # anchors' cubes: this share of the field's shorter side
-ANCHOR_SHARE = 0.25  # bins of under this share of a view's least gain get no candidates of their own
+ANCHOR_SHARE = 0.25  # bins under this share of a view's least gain get no candidates of their own
 THIN = 2.0  # candidates are scored on one sample per cell of this many sample spacings
 
 

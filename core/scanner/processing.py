@@ -1,0 +1,295 @@
+"""Γ's image processor: the phase decoded and unwrapped from the frames' sums, a verdict
+(:data:`CAUSE_NAMES`) for every pixel (valid, or why it is rejected), triangulation of the
+valid ones with the *nominal* sensor pose, grazing views found from the depth map's normals;
+and the simulator's own true cause of every pixel, kept beside the sensor's for the tests."""
+
+from __future__ import annotations
+
+import cv2
+import numba
+import numpy as np
+
+from core import fringe, sensor as instrument
+from core.compiled import in_ranges, jit, ufunc
+from core.constraints import TaskConstraints
+from core.scanner.illumination import _Light, _dot3, _sensor_rays, _unit3
+from core.sensor import SensorConfig
+
+
+CAUSE_NAMES = ("valid", "background", "shadow", "glare", "low_contrast", "out_of_focus",
+               "grazing")
+VALID, BACKGROUND, SHADOW, GLARE, LOW_CONTRAST, OUT_OF_FOCUS, GRAZING = range(7)
+
+
+def _process_images(sums: dict, pixels, nominal, tc: TaskConstraints, sensor: SensorConfig,
+                    proj, shots: int, calibration=None) -> dict:
+    """The image processor at each hit pixel: decode, unwrap, judge, triangulate (Eqn 2.5).
+
+    Without a calibration the camera ray meets the plane of the decoded projector column of
+    the nominal pinhole pair; with one, the phase is corrected by its look-up table, the ray
+    is the calibrated camera's and the depth is the pixel's own fit of depth to column.
+
+    Returns
+    -------
+    dict
+        ``code`` (n,) uint8 (valid until focus; grazing is judged after), ``points`` (n, 3)
+        measured with the ``nominal`` pose (mm, base frame), ``depth`` (n,) along the camera
+        axis (mm), ``sigma_mm`` (n,) the estimated σ along the ray and ``modulation_dn`` (n,)
+        the finest level's modulation B, ``column`` (n,) the decoded projector column (px).
+    """
+    n = len(pixels)
+    out = {"code": np.empty(n, np.uint8), "points": np.empty((n, 3)), "depth": np.empty(n),
+           "sigma_mm": np.empty(n), "modulation_dn": np.empty(n), "column": np.empty(n)}
+    if calibration is None:
+        rays, coefficients, lut = _sensor_rays(tc), np.empty((0, 3), np.float32), np.empty(0)
+    else:
+        rays, coefficients, lut = (calibration.rays, calibration.depth_coefficients,
+                                   calibration.phase_lut)
+    in_ranges(_decode_and_triangulate, n, pixels, rays, sums["black"], sums["white"],
+              sums["level"], sums["sin"], sums["cos"], sums["saturated"],
+              np.array(sensor.fringe_counts, float), sensor.phase_steps, shots,
+              np.ascontiguousarray(nominal[:3, :3]), nominal[:3, 3].copy(),
+              *instrument.projector_planes(nominal, proj), proj.cx, proj.fx, float(proj.width),
+              _judgement(sensor), np.array(tc.focus_limits_mm, float),
+              np.array(instrument.camera_noise(sensor)), coefficients, lut,
+              out["code"], out["points"], out["depth"], out["sigma_mm"], out["modulation_dn"],
+              out["column"])
+    return out
+
+
+@jit
+def _decode_and_triangulate(start, stop, pixels, rays, black, white, level_sum, sin_sums,
+                            cos_sums, saturated, counts, steps, shots, rotation, origin, x_axis,
+                            z_axis, centre, proj_cx, proj_fx, proj_width, judgement, focus,
+                            noise, coefficients, lut, code, points, depth, sigma_mm,
+                            modulation_dn, columns):
+    """Per hit pixel: wrapped phase per level and its modulation (N-step decoding), the finest
+    phase unwrapped coarse to fine and corrected by the phase-error ``lut`` (if not empty),
+    the cause (:func:`_pixel_cause`), the point on the camera ray at the decoded projector
+    column (:func:`_ray_distance`, Eqn 2.5) and its σ along the ray from
+    σ_φ = √2·σ_I/(√(M·N)·B) through the change of distance per projector column."""
+    levels = len(counts)
+    to_column = proj_width / (2 * np.pi * counts[-1])
+    for i in range(start, stop):
+        phase = fringe.wrapped_phase(sin_sums[0, i], cos_sums[0, i])
+        residual = 0.0
+        for level in range(1, levels):
+            phase, off = fringe.finer_order(
+                phase, fringe.wrapped_phase(sin_sums[level, i], cos_sums[level, i]),
+                counts[level] / counts[level - 1])
+            residual = max(residual, off)
+        b = fringe.modulation(sin_sums[-1, i], cos_sums[-1, i], steps, shots)
+        if len(lut) > 0:
+            phase -= fringe.phase_error(lut, phase)
+        column = phase * to_column
+        columns[i] = column
+        mean_level = level_sum[i] / (levels * steps * shots)
+        modulation_dn[i] = b
+        code[i] = _pixel_cause(b, residual, (white[i] - black[i]) / shots, mean_level,
+                               saturated[i], *judgement)
+        ray = rays[pixels[i]]
+        direction = (rotation[0, 0] * ray[0] + rotation[0, 1] * ray[1] + rotation[0, 2] * ray[2],
+                     rotation[1, 0] * ray[0] + rotation[1, 1] * ray[1] + rotation[1, 2] * ray[2],
+                     rotation[2, 0] * ray[0] + rotation[2, 1] * ray[1] + rotation[2, 2] * ray[2])
+        distance = _ray_distance(column, pixels[i], ray[2], coefficients, origin, direction,
+                                 x_axis, z_axis, centre, proj_cx, proj_fx)
+        for k in range(3):
+            points[i, k] = origin[k] + distance * direction[k]
+        depth[i] = distance * ray[2]
+        if code[i] == VALID and not (focus[0] <= depth[i] <= focus[1]):
+            code[i] = OUT_OF_FOCUS
+        if code[i] != VALID:  # σ is for the points the sensor keeps
+            sigma_mm[i] = np.nan
+            continue
+        sigma_column = instrument.phase_noise(
+            b, instrument.noise_sigma_dn(mean_level, noise[0], noise[1], noise[2]), steps,
+            shots) * to_column
+        step = abs(_ray_distance(column + 0.5, pixels[i], ray[2], coefficients, origin,
+                                 direction, x_axis, z_axis, centre, proj_cx, proj_fx)
+                   - _ray_distance(column - 0.5, pixels[i], ray[2], coefficients, origin,
+                                   direction, x_axis, z_axis, centre, proj_cx, proj_fx))
+        sigma_mm[i] = step * sigma_column
+
+
+@jit
+def _ray_distance(column, pixel, ray_z, coefficients, origin, direction, x_axis, z_axis, centre,
+                  proj_cx, proj_fx):
+    """Distance (mm) along a camera ray to the point at projector column x_p.
+
+    With per-pixel ``coefficients`` (h * w, 3) (a calibration), the pixel's own fit of depth
+    to column, z = (c0 + c1·x_p)/(1 + c2·x_p) (the reference-plane model of Eqn 2.5, see
+    :mod:`core.calibration`), divided by the ray's z; with none (0, 3), the nominal
+    ray-plane triangulation.
+    """
+    if len(coefficients) == 0:
+        return instrument.ray_plane_distance(origin, direction, column, x_axis, z_axis, centre,
+                                             proj_cx, proj_fx)
+    c = coefficients[pixel]
+    return (c[0] + c[1] * column) / (1.0 + c[2] * column) / ray_z
+
+
+def _judgement(sensor: SensorConfig) -> tuple[float, float, float, float]:
+    """The image processor's thresholds: minimum modulation (DN), largest unwrapping
+    disagreement (rad), shadow and background levels (DN)."""
+    return (sensor.min_modulation_dn, sensor.max_unwrap_residual * np.pi, sensor.shadow_dn,
+            sensor.background_dn)
+
+
+@jit
+def _pixel_cause(b_fine, residual, light, level, saturated, min_modulation_dn, max_residual,
+                 shadow_dn, background_dn):
+    """The image processor's cause at one pixel, from the pixel's own images only.
+
+    Steps at full scale mean glare; no projector light (white minus black) means shadow, or
+    background when nothing is lit at all; weak modulation, or fringe levels that disagree,
+    mean low contrast. Focus and grazing are judged after triangulation.
+    """
+    if saturated > 0:
+        return GLARE
+    if light < shadow_dn:
+        return BACKGROUND if level < background_dn else SHADOW
+    if b_fine < min_modulation_dn or residual > max_residual:
+        return LOW_CONTRAST
+    return VALID
+
+
+_causes = ufunc(_pixel_cause, 9, numba.uint8)
+
+
+def _verdict(b_fine, residual, light, level, saturated, sensor: SensorConfig) -> np.ndarray:
+    """(n,) uint8: :func:`_pixel_cause` at every pixel, from (n,) arrays of its images."""
+    return _causes(b_fine, residual, light, level, saturated, *_judgement(sensor))
+
+
+@jit
+def _one_sided(behind, here, ahead, step):
+    """Depth slope (mm per pixel) over ``step`` pixels at one pixel, on the pixel's own face.
+
+    ``behind``, ``here``, ``ahead`` are the depths ``step`` pixels back, at the pixel and
+    ``step`` pixels on (NaN where not measured). On a smooth surface the forward and backward
+    slopes agree and their mean (a central difference) is used. Near an edge of the part they
+    do not: one of the two crosses it, and the flatter one, which stays on the pixel's own
+    face, is used, so creases and steps do not bend the normals of their neighbours. NaN where
+    neither exists.
+    """
+    forward, backward = (ahead - here) / step, (here - behind) / step
+    if np.isnan(forward):
+        return backward
+    if np.isnan(backward):
+        return forward
+    # noise alone moves a smoothed slope by a few hundredths of a mm per pixel
+    if abs(forward - backward) <= 0.25 * max(abs(forward), abs(backward)) + 0.05:
+        return (forward + backward) / 2
+    return forward if abs(forward) <= abs(backward) else backward
+
+
+def _grazing(depth, pixels, shape, cam, proj, tc: TaskConstraints, rotation,
+             stride: int = 4, rays=None):
+    """Normals from the sensor's own depth map, and whether they exceed θ1 or θ2.
+
+    The depth image (distance along the optical axis) is smoothed over 5 x 5 measured pixels
+    (normalised box filter), then differenced over ``stride`` pixels (about 1 mm at the
+    defaults) along rows and columns, on the side that stays on the pixel's own face
+    (:func:`_one_sided`). With the pinhole X = (u − cx)·z/fx, Y = (v − cy)·z/fy, Z = z the
+    tangents follow, and the normal is their cross product.
+
+    Parameters
+    ----------
+    depth : (m,) float
+        Measured depth z (mm, sensor frame) at row-major ``pixels`` (m,) of an image ``shape``.
+    rotation : (3, 3) float
+        Base-from-sensor rotation the sensor believes (nominal).
+    rays : (h * w, 3) float32, optional
+        The camera's pixel rays the sensor believes (default: the nominal pinhole's).
+
+    Returns
+    -------
+    normals : (m, 3) float
+        Unit normals toward the camera, in the base frame; NaN where undefined.
+    grazing : (m,) bool
+    """
+    h, w = shape
+    z = np.zeros(h * w, np.float32)
+    mask = np.zeros(h * w, np.float32)
+    z[pixels] = depth
+    mask[pixels] = 1.0
+    z, mask = z.reshape(h, w), mask.reshape(h, w)
+    # z is 0 where not measured; only measured pixels get a depth, the rest NaN
+    smooth = np.full((h, w), np.nan, np.float32)
+    np.divide(cv2.blur(z, (5, 5)), cv2.blur(mask, (5, 5)), out=smooth, where=mask > 0)
+    normals, grazing = np.empty((len(pixels), 3)), np.empty(len(pixels), np.bool_)
+    in_ranges(_depth_normals, len(pixels), pixels, smooth, stride,
+              _sensor_rays(tc) if rays is None else rays,
+              float(cam.fx), float(cam.fy), proj.centre.astype(float),
+              np.cos(np.radians([tc.theta2_deg, tc.theta1_deg])), np.ascontiguousarray(rotation),
+              normals, grazing)
+    return normals, grazing
+
+
+@jit
+def _depth_normals(start, stop, pixels, smooth, stride, rays, fx, fy, proj_centre, cosines,
+                   rotation, normals, grazing):
+    """Per measured pixel: the normal of the smoothed depth map ``smooth`` (h, w) (mm, NaN
+    where not measured) from its slopes (:func:`_one_sided`) and the pinhole tangents, turned
+    toward the camera; grazing where it is beyond θ2 of the camera or θ1 of the projector
+    (``cosines`` = cos θ2, cos θ1). The normal is kept turned into the base frame by
+    ``rotation``."""
+    h, w = smooth.shape
+    for j in range(start, stop):
+        r, c = divmod(pixels[j], w)
+        zz = smooth[r, c]
+        z_u = _one_sided(smooth[r, c - stride] if c >= stride else np.nan, zz,
+                         smooth[r, c + stride] if c + stride < w else np.nan, stride)
+        z_v = _one_sided(smooth[r - stride, c] if r >= stride else np.nan, zz,
+                         smooth[r + stride, c] if r + stride < h else np.nan, stride)
+        ray = (np.float64(rays[pixels[j], 0]), np.float64(rays[pixels[j], 1]),
+               np.float64(rays[pixels[j], 2]))
+        x, y = ray[0] / ray[2], ray[1] / ray[2]  # (u - cx)/fx and (v - cy)/fy
+        tangent_u = (x * z_u + zz / fx, y * z_u, z_u)
+        tangent_v = (x * z_v, y * z_v + zz / fy, z_v)
+        normal, length = _unit3((tangent_v[1] * tangent_u[2] - tangent_v[2] * tangent_u[1],
+                                 tangent_v[2] * tangent_u[0] - tangent_v[0] * tangent_u[2],
+                                 tangent_v[0] * tangent_u[1] - tangent_v[1] * tangent_u[0]))
+        if not (np.isfinite(z_u) and np.isfinite(z_v) and length > 0):
+            for k in range(3):
+                normals[j, k] = np.nan
+            grazing[j] = False
+            continue
+        if _dot3(normal, ray) > 0:  # turned away from the camera
+            normal = (-normal[0], -normal[1], -normal[2])
+        to_proj, _ = _unit3((proj_centre[0] - ray[0] * zz / ray[2],  # zz: depth, not range
+                             proj_centre[1] - ray[1] * zz / ray[2],
+                             proj_centre[2] - ray[2] * zz / ray[2]))
+        for k in range(3):
+            normals[j, k] = (rotation[k, 0] * normal[0] + rotation[k, 1] * normal[1]
+                             + rotation[k, 2] * normal[2])
+        grazing[j] = (-_dot3(normal, ray) < cosines[0]) or (_dot3(normal, to_proj) < cosines[1])
+
+
+def _true_causes(light: _Light, peak, tc: TaskConstraints, sensor: SensorConfig) -> np.ndarray:
+    """The simulator's truth per hit pixel, in the same order of precedence as the sensor."""
+    return _truths(light.lit, peak, light.amplitude[-1], light.depth, light.cos_camera,
+                   light.cos_projector, sensor.full_scale_dn, sensor.min_modulation_dn,
+                   *tc.focus_limits_mm, *np.cos(np.radians([tc.theta2_deg, tc.theta1_deg])))
+
+
+@jit
+def _true_cause(lit, peak, b_fine, depth, cos_camera, cos_projector, full_dn, min_modulation_dn,
+                near, far, cos2, cos1):
+    """Why one pixel is lost, from the world's truth: no projector light (shadow), a
+    saturated fringe frame (glare), too little fringe amplitude, depth beyond the focus
+    limits, or incidence beyond θ2 (camera) or θ1 (projector)."""
+    if not lit:
+        return SHADOW
+    if peak >= full_dn:
+        return GLARE
+    if b_fine < min_modulation_dn:
+        return LOW_CONTRAST
+    if depth < near or depth > far:
+        return OUT_OF_FOCUS
+    if cos_camera < cos2 or cos_projector < cos1:
+        return GRAZING
+    return VALID
+
+
+_truths = ufunc(_true_cause, 12, numba.uint8)
