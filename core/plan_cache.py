@@ -20,6 +20,8 @@ from pathlib import Path
 
 import numpy as np
 
+from core.errors import InputError
+
 ROOT = Path(__file__).resolve().parent.parent
 FOLDER = ROOT / "out" / "plans"  # the app's cache of finished plans
 START_RESOLUTION = "640x512"  # the app's camera (the command line's default is 1280x1024)
@@ -38,7 +40,6 @@ def app_defaults(environ=os.environ) -> dict:
         A value that is not a resolution the sensor can use.
     """
     from core import settings
-    from core.errors import InputError
 
     text = environ.get("PLANNER_RESOLUTION", "").strip() or START_RESOLUTION
     try:
@@ -51,7 +52,7 @@ def app_defaults(environ=os.environ) -> dict:
 
 try:
     APP_DEFAULTS, START_ERROR = app_defaults(), None
-except Exception as exc:  # an InputError; said by `make run` (main) and on every page
+except InputError as exc:  # said by `make run` (main) and on every page
     APP_DEFAULTS, START_ERROR = app_defaults({}), f"{exc}; unset it or give WxH, e.g. 320x256"
 
 

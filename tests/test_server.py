@@ -1,9 +1,13 @@
 """What lets one server carry a class: the planner gate, uploads loaded in a child process
 with limits, slim plans that step on as before, finished plans kept on disk, bounded memos."""
 
+import os
 import pickle
+import subprocess
+import sys
 import threading
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -138,3 +142,18 @@ def test_the_pages_memo_keeps_the_last_few_results_of_each_plan():
     common.memo(owner, common.MEMO_ENTRIES + 2, lambda: pytest.fail("computed again"))
     del owner
     assert not any(isinstance(o, Plan) for o in common._MEMO.keys())
+
+
+def test_the_servers_start_resolution_is_read_and_a_bad_one_stops_make_run_in_one_line():
+    assert plan_cache.app_defaults({"PLANNER_RESOLUTION": " 320x256 "}) == QUICK
+    assert plan_cache.app_defaults({}) == {"tc.resolution_px": (640, 512)}
+    with pytest.raises(InputError, match="PLANNER_RESOLUTION='10x10'.*too small to measure"):
+        plan_cache.app_defaults({"PLANNER_RESOLUTION": "10x10"})
+    # `make run` plans the samples first (python -m core.plan_cache): it stops there, exit 2
+    result = subprocess.run([sys.executable, "-m", "core.plan_cache"],
+                            cwd=Path(__file__).resolve().parent.parent, capture_output=True,
+                            text=True, timeout=120,
+                            env={**os.environ, "PLANNER_RESOLUTION": "1280"})
+    lines = result.stderr.strip().splitlines()
+    assert result.returncode == 2 and len(lines) == 1, result.stderr
+    assert lines[0].startswith("error: PLANNER_RESOLUTION='1280'") and "e.g. 320x256" in lines[0]

@@ -26,6 +26,76 @@ if typing.TYPE_CHECKING:
 NO_HIT = np.iinfo(np.uint32).max
 
 
+class Cast(typing.NamedTuple):
+    """The camera's cast (Open3D): its rays (h * w, 6) float32, and per ray the hit distance
+    (mm), the barycentric coordinates (h * w, 2) and the triangle (NO_HIT where none)."""
+
+    rays: np.ndarray
+    t_hit: np.ndarray
+    uvs: np.ndarray
+    prim: np.ndarray
+
+
+class Projector(typing.NamedTuple):
+    """Where the projector really is: its centre (3,) mm, the base-to-device rotation (3, 3)
+    and translation (3,), and fx, fy, cx, cy, width, height (6,) in px."""
+
+    centre: np.ndarray
+    rotation: np.ndarray
+    translation: np.ndarray
+    intrinsics: np.ndarray
+
+
+class Surfaced(typing.NamedTuple):
+    """:func:`_surface`'s output per hit pixel (n,), written in place: the points (n, 3) mm,
+    the geometry (5, n), the projector column x_p (px) and whether it is in the projector's
+    field, the shadow rays (n, 6), and the x_p image (h * w,)."""
+
+    points: np.ndarray
+    geometry: np.ndarray
+    xp: np.ndarray
+    in_frustum: np.ndarray
+    towards_projector: np.ndarray
+    xp_image: np.ndarray
+
+
+class Lit(typing.NamedTuple):
+    """What :func:`_shade` reads per hit pixel (n,): the geometry (5, n), in the projector's
+    field, shadowed, the world's region, the fringe slope (projector px per camera px) and
+    x_p (px)."""
+
+    geometry: np.ndarray
+    in_frustum: np.ndarray
+    blocked: np.ndarray
+    region: np.ndarray
+    slope: np.ndarray
+    xp: np.ndarray
+
+
+class Lighting(typing.NamedTuple):
+    """The light's model: the regions' materials (r, 5) ka, kd, ks, n, albedo; the fringe
+    counts (levels,) across the projector's width (px); the room's level, the projector's
+    white level (DN) at ``reference_mm``; the lens (4,) focal, focus, aperture, pitch."""
+
+    materials: np.ndarray
+    counts: np.ndarray
+    proj_width: float
+    ambient_dn: float
+    white_dn: float
+    reference_mm: float
+    lens: np.ndarray
+
+
+class Shading(typing.NamedTuple):
+    """:func:`_shade`'s output per hit pixel, written in place: lit (n,), the ambient and
+    full-white levels (2, n) DN, and each level's amplitude and phase (levels, n)."""
+
+    lit: np.ndarray
+    levels: np.ndarray
+    amplitude: np.ndarray
+    phases: np.ndarray
+
+
 @functools.lru_cache(maxsize=4)
 def _sensor_rays(tc: TaskConstraints) -> np.ndarray:
     """(h * w, 3) float32: the camera's unit pixel rays in the sensor frame, cached per TC."""
@@ -83,19 +153,22 @@ def _illuminate(ws: WorldScene, tc, sensor: SensorConfig, cam, proj, pose) -> _L
     n = len(pixels)
 
     # the surface point of each pixel, and where the projector sees it from
-    proj_centre = pose[:3, :3] @ proj.centre + pose[:3, 3]
-    points = np.empty((n, 3))
-    geometry = np.empty((5, n), np.float32)  # cos_camera, cos_projector, L·V, d_p, depth
-    xp, in_frustum = np.empty(n), np.empty(n, np.bool_)
-    towards_projector = np.empty((n, 6), np.float32)
+    rotation, translation = instrument.device_transform(pose, proj)
+    projector = Projector(
+        centre=pose[:3, :3] @ proj.centre + pose[:3, 3], rotation=rotation,
+        translation=translation,
+        intrinsics=np.array([proj.fx, proj.fy, proj.cx, proj.cy, proj.width, proj.height], float))
     xp_image = np.full((cam.height, cam.width), np.nan)
-    in_ranges(_surface, n, pixels, camera_rays, cast["t_hit"].numpy(),
-              cast["primitive_uvs"].numpy(), prim, ws.corner_normals, origin, pose[:3, 2].copy(),
-              proj_centre, *instrument.device_transform(pose, proj),
-              np.array([proj.fx, proj.fy, proj.cx, proj.cy, proj.width, proj.height], float),
-              points, geometry, xp, in_frustum, towards_projector, xp_image.reshape(-1))
+    out = Surfaced(points=np.empty((n, 3)),
+                   geometry=np.empty((5, n), np.float32),  # cos_c, cos_p, L·V, d_p, depth
+                   xp=np.empty(n), in_frustum=np.empty(n, np.bool_),
+                   towards_projector=np.empty((n, 6), np.float32), xp_image=xp_image.reshape(-1))
+    in_ranges(_surface, n, pixels, Cast(rays=camera_rays, t_hit=cast["t_hit"].numpy(),
+                                        uvs=cast["primitive_uvs"].numpy(), prim=prim),
+              ws.corner_normals, origin, pose[:3, 2].copy(), projector, out)
+    points, geometry, xp = out.points, out.geometry, out.xp
     # shadow test: rays scaled to reach the projector at t = 1, started just off the surface
-    blocked = ws.scene.test_occlusions(o3d.core.Tensor.from_numpy(towards_projector),
+    blocked = ws.scene.test_occlusions(o3d.core.Tensor.from_numpy(out.towards_projector),
                                        tnear=0.0, tfar=1.0).numpy()
 
     # regions are in the part's frame; a one-region world needs no coordinates at all
@@ -109,16 +182,22 @@ def _illuminate(ws: WorldScene, tc, sensor: SensorConfig, cam, proj, pose) -> _L
         slope[missing] = np.nanmedian(slope) if not missing.all() else 1.0
 
     counts = np.array(sensor.fringe_counts, float)
-    lit = np.empty(n, np.bool_)
-    levels = np.empty((2, n), np.float32)  # ambient, full white
-    amplitude, phases = np.empty((len(counts), n), np.float32), np.empty((len(counts), n),
-                                                                          np.float32)
-    in_ranges(_shade, n, geometry, in_frustum, blocked, region.astype(np.int64),
-              ws.world.material_table(), slope, xp, counts, float(proj.width),
-              ws.settings.ambient_dn * sensor.exposure, *instrument.projector_level(tc, sensor),
-              np.array(instrument.lens(tc)), lit, levels, amplitude, phases)
-    return _Light(pixels, levels[0], levels[1], amplitude, phases, lit, geometry[4], geometry[0],
-                  np.clip(geometry[1], -1, 1))
+    white_dn, reference_mm = instrument.projector_level(tc, sensor)
+    lighting = Lighting(materials=ws.world.material_table(), counts=counts,
+                        proj_width=float(proj.width),
+                        ambient_dn=float(ws.settings.ambient_dn * sensor.exposure),
+                        white_dn=float(white_dn), reference_mm=float(reference_mm),
+                        lens=np.array(instrument.lens(tc)))
+    shading = Shading(lit=np.empty(n, np.bool_),
+                      levels=np.empty((2, n), np.float32),  # ambient, full white
+                      amplitude=np.empty((len(counts), n), np.float32),
+                      phases=np.empty((len(counts), n), np.float32))
+    in_ranges(_shade, n, Lit(geometry=geometry, in_frustum=out.in_frustum, blocked=blocked,
+                             region=region.astype(np.int64), slope=slope, xp=xp),
+              lighting, shading)
+    levels = shading.levels
+    return _Light(pixels, levels[0], levels[1], shading.amplitude, shading.phases, shading.lit,
+                  geometry[4], geometry[0], np.clip(geometry[1], -1, 1))
 
 
 @jit
@@ -133,17 +212,21 @@ def _camera_rays(start, stop, origin, rotation, rays, out):
 
 
 @jit
-def _surface(start, stop, pixels, camera_rays, t_hit, uvs, prim, corner_normals, origin, axis,
-             proj_centre, proj_rotation, proj_translation, proj_intrinsics,
-             points, geometry, xp, in_frustum, towards_projector, xp_image):
-    """Per hit pixel (``pixels`` (n,) into the camera's rays): the surface point (mm), the
-    shading normal N interpolated from the triangle's corners (turned toward the camera on a
-    sheet's back), and from it ``geometry`` (5, n): cos(N, V), cos(N, L), L·V, the distance
-    to the projector (mm) and the depth along the camera axis (mm), V and L unit vectors to
-    camera and projector; the projector column x_p of the point and whether it lies in the
-    projector's field; and the shadow ray toward the projector (Open3D, reaching it at t = 1).
+def _surface(start, stop, pixels, cast, corner_normals, origin, axis, projector, out):
+    """Per hit pixel (``pixels`` (n,) into the camera's :class:`Cast`): the surface point (mm),
+    the shading normal N interpolated from the triangle's ``corner_normals`` (turned toward the
+    camera on a sheet's back), and from it the geometry (5, n): cos(N, V), cos(N, L), L·V, the
+    distance to the :class:`Projector` (mm) and the depth along the camera ``axis`` (mm), V and
+    L unit vectors to camera and projector; the projector column x_p of the point and whether
+    it lies in the projector's field; and the shadow ray toward the projector (Open3D,
+    reaching it at t = 1). Written into ``out`` (:class:`Surfaced`).
     """
-    fx, fy, cx, cy, width, height = proj_intrinsics
+    camera_rays, t_hit, uvs, prim = cast.rays, cast.t_hit, cast.uvs, cast.prim
+    proj_centre, proj_rotation = projector.centre, projector.rotation
+    proj_translation = projector.translation
+    fx, fy, cx, cy, width, height = projector.intrinsics
+    points, geometry, xp, in_frustum = out.points, out.geometry, out.xp, out.in_frustum
+    towards_projector, xp_image = out.towards_projector, out.xp_image
     for i in range(start, stop):
         p = pixels[i]
         d = (camera_rays[p, 3], camera_rays[p, 4], camera_rays[p, 5])
@@ -204,13 +287,19 @@ def _fringe_slope(start, stop, pixels, image, slope):
 
 
 @jit
-def _shade(start, stop, geometry, in_frustum, blocked, region, materials, slope, xp, counts,
-           proj_width, ambient_dn, white_dn, reference_mm, lens, lit, levels, amplitude, phases):
-    """Per hit pixel: whether the projector lights it, its ambient and full-white levels (DN,
-    Phong with the region's true material, Eqn 2.11), and per fringe level (``counts`` across
-    the projector) the amplitude b the camera keeps after the pixel aperture and the defocus
-    blur of the thin lens, and the projected phase 2π·count·x_p/W."""
-    focal, focus, aperture, pitch = lens
+def _shade(start, stop, seen, lighting, out):
+    """Per hit pixel (``seen`` :class:`Lit`): whether the projector lights it, its ambient and
+    full-white levels (DN, Phong with the region's true material, Eqn 2.11), and per fringe
+    level (``lighting.counts`` across the projector) the amplitude b the camera keeps after
+    the pixel aperture and the defocus blur of the thin lens, and the projected phase
+    2π·count·x_p/W; written into ``out`` (:class:`Shading`)."""
+    geometry, in_frustum, blocked = seen.geometry, seen.in_frustum, seen.blocked
+    region, slope, xp = seen.region, seen.slope, seen.xp
+    materials, counts, proj_width = lighting.materials, lighting.counts, lighting.proj_width
+    ambient_dn, white_dn = lighting.ambient_dn, lighting.white_dn
+    reference_mm = lighting.reference_mm
+    lit, levels, amplitude, phases = out.lit, out.levels, out.amplitude, out.phases
+    focal, focus, aperture, pitch = lighting.lens
     for i in range(start, stop):
         cos_camera, cos_projector, l_dot_v, distance, depth = geometry[:, i]
         ka, kd, ks, n, albedo = materials[region[i]]

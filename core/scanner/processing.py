@@ -5,6 +5,8 @@ and the simulator's own true cause of every pixel, kept beside the sensor's for 
 
 from __future__ import annotations
 
+import typing
+
 import cv2
 import numba
 import numpy as np
@@ -19,6 +21,82 @@ from core.sensor import SensorConfig
 CAUSE_NAMES = ("valid", "background", "shadow", "glare", "low_contrast", "out_of_focus",
                "grazing")
 VALID, BACKGROUND, SHADOW, GLARE, LOW_CONTRAST, OUT_OF_FOCUS, GRAZING = range(7)
+
+
+class FrameSums(typing.NamedTuple):
+    """What the exposure leaves per hit pixel (:func:`core.scanner.exposure._expose`), in DN:
+    the black and white frames (n,), the sum of every level's frames (n,), the sines and
+    cosines of each level's phase steps (levels, n), and the saturated flag (n,)."""
+
+    black: np.ndarray
+    white: np.ndarray
+    level: np.ndarray
+    sin: np.ndarray
+    cos: np.ndarray
+    saturated: np.ndarray
+
+
+class Fringes(typing.NamedTuple):
+    """The fringe code: periods across the projector per level (levels,) float, phase
+    steps N and shots M."""
+
+    counts: np.ndarray
+    steps: int
+    shots: int
+
+
+class Camera(typing.NamedTuple):
+    """The nominal camera the processor triangulates with: its rotation (3, 3) and origin (3,)
+    in the base frame (mm), its focus limits D1, D2 (2,) mm and its noise model (3,)
+    (:func:`core.sensor.camera_noise`)."""
+
+    rotation: np.ndarray
+    origin: np.ndarray
+    focus: np.ndarray
+    noise: np.ndarray
+
+
+class Calibrated(typing.NamedTuple):
+    """A calibration's per-pixel depth coefficients (h * w, 3) and phase look-up table; both
+    empty without one."""
+
+    coefficients: np.ndarray
+    lut: np.ndarray
+
+
+class Planes(typing.NamedTuple):
+    """The nominal projector for triangulation: its x and z axes and centre in the base
+    frame (3,) float each (mm), and its principal point, focal length and width (px)."""
+
+    x_axis: np.ndarray
+    z_axis: np.ndarray
+    centre: np.ndarray
+    cx: float
+    fx: float
+    width: float
+
+
+class Judgement(typing.NamedTuple):
+    """The image processor's thresholds: minimum modulation (DN), largest unwrapping
+    disagreement (rad), shadow and background levels (DN)."""
+
+    min_modulation_dn: float
+    max_residual: float
+    shadow_dn: float
+    background_dn: float
+
+
+class Decoded(typing.NamedTuple):
+    """The processor's output per hit pixel (n,), written in place: cause code (uint8),
+    points (n, 3) mm, depth along the camera axis (mm), σ along the ray (mm), the finest
+    level's modulation (DN) and the decoded projector column (px)."""
+
+    code: np.ndarray
+    points: np.ndarray
+    depth: np.ndarray
+    sigma_mm: np.ndarray
+    modulation_dn: np.ndarray
+    column: np.ndarray
 
 
 def _process_images(sums: dict, pixels, nominal, tc: TaskConstraints, sensor: SensorConfig,
@@ -38,38 +116,51 @@ def _process_images(sums: dict, pixels, nominal, tc: TaskConstraints, sensor: Se
         the finest level's modulation B, ``column`` (n,) the decoded projector column (px).
     """
     n = len(pixels)
-    out = {"code": np.empty(n, np.uint8), "points": np.empty((n, 3)), "depth": np.empty(n),
-           "sigma_mm": np.empty(n), "modulation_dn": np.empty(n), "column": np.empty(n)}
+    out = Decoded(code=np.empty(n, np.uint8), points=np.empty((n, 3)), depth=np.empty(n),
+                  sigma_mm=np.empty(n), modulation_dn=np.empty(n), column=np.empty(n))
     if calibration is None:
         rays, coefficients, lut = _sensor_rays(tc), np.empty((0, 3), np.float32), np.empty(0)
     else:
         rays, coefficients, lut = (calibration.rays, calibration.depth_coefficients,
                                    calibration.phase_lut)
-    in_ranges(_decode_and_triangulate, n, pixels, rays, sums["black"], sums["white"],
-              sums["level"], sums["sin"], sums["cos"], sums["saturated"],
-              np.array(sensor.fringe_counts, float), sensor.phase_steps, shots,
-              np.ascontiguousarray(nominal[:3, :3]), nominal[:3, 3].copy(),
-              *instrument.projector_planes(nominal, proj), proj.cx, proj.fx, float(proj.width),
-              _judgement(sensor), np.array(tc.focus_limits_mm, float),
-              np.array(instrument.camera_noise(sensor)), coefficients, lut,
-              out["code"], out["points"], out["depth"], out["sigma_mm"], out["modulation_dn"],
-              out["column"])
-    return out
+    frames = FrameSums(black=sums["black"], white=sums["white"], level=sums["level"],
+                       sin=sums["sin"], cos=sums["cos"], saturated=sums["saturated"])
+    fringes = Fringes(counts=np.array(sensor.fringe_counts, float),
+                      steps=int(sensor.phase_steps), shots=int(shots))
+    x_axis, z_axis, centre = instrument.projector_planes(nominal, proj)
+    planes = Planes(x_axis=x_axis, z_axis=z_axis, centre=centre, cx=float(proj.cx),
+                    fx=float(proj.fx), width=float(proj.width))
+    camera = Camera(rotation=np.ascontiguousarray(nominal[:3, :3]), origin=nominal[:3, 3].copy(),
+                    focus=np.array(tc.focus_limits_mm, float),
+                    noise=np.array(instrument.camera_noise(sensor)))
+    in_ranges(_decode_and_triangulate, n, pixels, rays, frames, fringes, camera, planes,
+              _judgement(sensor), Calibrated(coefficients=coefficients, lut=lut), out)
+    return out._asdict()
 
 
 @jit
-def _decode_and_triangulate(start, stop, pixels, rays, black, white, level_sum, sin_sums,
-                            cos_sums, saturated, counts, steps, shots, rotation, origin, x_axis,
-                            z_axis, centre, proj_cx, proj_fx, proj_width, judgement, focus,
-                            noise, coefficients, lut, code, points, depth, sigma_mm,
-                            modulation_dn, columns):
+def _decode_and_triangulate(start, stop, pixels, rays, frames, fringes, camera, planes, judgement,
+                            calibrated, out):
     """Per hit pixel: wrapped phase per level and its modulation (N-step decoding), the finest
     phase unwrapped coarse to fine and corrected by the phase-error ``lut`` (if not empty),
     the cause (:func:`_pixel_cause`), the point on the camera ray at the decoded projector
     column (:func:`_ray_distance`, Eqn 2.5) and its σ along the ray from
-    σ_φ = √2·σ_I/(√(M·N)·B) through the change of distance per projector column."""
+    σ_φ = √2·σ_I/(√(M·N)·B) through the change of distance per projector column.
+
+    ``pixels`` (n,) index the camera's ``rays`` (h * w, 3); ``frames`` :class:`FrameSums`,
+    ``fringes`` :class:`Fringes`, ``camera`` :class:`Camera`, ``planes`` :class:`Planes`,
+    ``judgement`` :class:`Judgement`, ``calibrated`` :class:`Calibrated`; the results go to
+    ``out`` (:class:`Decoded`).
+    """
+    black, white, level_sum = frames.black, frames.white, frames.level
+    sin_sums, cos_sums, saturated = frames.sin, frames.cos, frames.saturated
+    counts, steps, shots = fringes.counts, fringes.steps, fringes.shots
+    code, points, depth, sigma_mm = out.code, out.points, out.depth, out.sigma_mm
+    modulation_dn, columns = out.modulation_dn, out.column
+    rotation, origin, focus, noise = camera.rotation, camera.origin, camera.focus, camera.noise
+    coefficients, lut = calibrated.coefficients, calibrated.lut
     levels = len(counts)
-    to_column = proj_width / (2 * np.pi * counts[-1])
+    to_column = planes.width / (2 * np.pi * counts[-1])
     for i in range(start, stop):
         phase = fringe.wrapped_phase(sin_sums[0, i], cos_sums[0, i])
         residual = 0.0
@@ -86,13 +177,15 @@ def _decode_and_triangulate(start, stop, pixels, rays, black, white, level_sum, 
         mean_level = level_sum[i] / (levels * steps * shots)
         modulation_dn[i] = b
         code[i] = _pixel_cause(b, residual, (white[i] - black[i]) / shots, mean_level,
-                               saturated[i], *judgement)
+                               saturated[i], judgement.min_modulation_dn,
+                               judgement.max_residual, judgement.shadow_dn,
+                               judgement.background_dn)
         ray = rays[pixels[i]]
         direction = (rotation[0, 0] * ray[0] + rotation[0, 1] * ray[1] + rotation[0, 2] * ray[2],
                      rotation[1, 0] * ray[0] + rotation[1, 1] * ray[1] + rotation[1, 2] * ray[2],
                      rotation[2, 0] * ray[0] + rotation[2, 1] * ray[1] + rotation[2, 2] * ray[2])
         distance = _ray_distance(column, pixels[i], ray[2], coefficients, origin, direction,
-                                 x_axis, z_axis, centre, proj_cx, proj_fx)
+                                 planes)
         for k in range(3):
             points[i, k] = origin[k] + distance * direction[k]
         depth[i] = distance * ray[2]
@@ -105,34 +198,33 @@ def _decode_and_triangulate(start, stop, pixels, rays, black, white, level_sum, 
             b, instrument.noise_sigma_dn(mean_level, noise[0], noise[1], noise[2]), steps,
             shots) * to_column
         step = abs(_ray_distance(column + 0.5, pixels[i], ray[2], coefficients, origin,
-                                 direction, x_axis, z_axis, centre, proj_cx, proj_fx)
+                                 direction, planes)
                    - _ray_distance(column - 0.5, pixels[i], ray[2], coefficients, origin,
-                                   direction, x_axis, z_axis, centre, proj_cx, proj_fx))
+                                   direction, planes))
         sigma_mm[i] = step * sigma_column
 
 
 @jit
-def _ray_distance(column, pixel, ray_z, coefficients, origin, direction, x_axis, z_axis, centre,
-                  proj_cx, proj_fx):
+def _ray_distance(column, pixel, ray_z, coefficients, origin, direction, planes):
     """Distance (mm) along a camera ray to the point at projector column x_p.
 
     With per-pixel ``coefficients`` (h * w, 3) (a calibration), the pixel's own fit of depth
     to column, z = (c0 + c1·x_p)/(1 + c2·x_p) (the reference-plane model of Eqn 2.5, see
     :mod:`core.calibration`), divided by the ray's z; with none (0, 3), the nominal
-    ray-plane triangulation.
+    ray-plane triangulation with the projector's :class:`Planes`.
     """
     if len(coefficients) == 0:
-        return instrument.ray_plane_distance(origin, direction, column, x_axis, z_axis, centre,
-                                             proj_cx, proj_fx)
+        return instrument.ray_plane_distance(origin, direction, column, planes.x_axis,
+                                             planes.z_axis, planes.centre, planes.cx, planes.fx)
     c = coefficients[pixel]
     return (c[0] + c[1] * column) / (1.0 + c[2] * column) / ray_z
 
 
-def _judgement(sensor: SensorConfig) -> tuple[float, float, float, float]:
-    """The image processor's thresholds: minimum modulation (DN), largest unwrapping
-    disagreement (rad), shadow and background levels (DN)."""
-    return (sensor.min_modulation_dn, sensor.max_unwrap_residual * np.pi, sensor.shadow_dn,
-            sensor.background_dn)
+def _judgement(sensor: SensorConfig) -> Judgement:
+    """The image processor's thresholds (:class:`Judgement`) of ``sensor``."""
+    return Judgement(min_modulation_dn=float(sensor.min_modulation_dn),
+                     max_residual=float(sensor.max_unwrap_residual * np.pi),
+                     shadow_dn=float(sensor.shadow_dn), background_dn=float(sensor.background_dn))
 
 
 @jit
