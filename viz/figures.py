@@ -1,5 +1,5 @@
 """Plotly figure builders for the app and the sweep's HTML: plain functions from core data to
-figures (this layer depends on core; core never imports it)."""
+figures (this layer depends on core; core's library never imports it)."""
 
 from __future__ import annotations
 
