@@ -14,6 +14,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 from core.constraints import TaskConstraints  # noqa: E402
+from core.planning.context import PlanContext  # noqa: E402
 from core.planning.coverage import coverage, surface  # noqa: E402
 from core.planning.initial import PlanSettings, initial_viewpoints  # noqa: E402
 from core.planning.setcover import set_cover_viewpoints  # noqa: E402
@@ -21,18 +22,18 @@ from core.samples import load_sample, sample_names  # noqa: E402
 
 
 def main():
-    tc, settings = TaskConstraints(), PlanSettings()
+    ctx, settings = PlanContext(TaskConstraints()), PlanSettings()
     print(f"{'part':<15} {'f0 views':>8} {'f0 cov':>7} {'f0 s':>6}   {'SC views':>8} "
           f"{'SC cov':>7} {'SC s':>6}   {'views f0/SC':>11} {'time SC/f0':>10}")
     for name in sample_names():
         part, _ = load_sample(name)
         surf = surface(part, settings.fixture_z(part), settings.coverage_spacing_mm)
         start = time.perf_counter()
-        views, _ = initial_viewpoints(surf, tc, settings)
+        views, _ = initial_viewpoints(surf, ctx, settings)
         f0_time = time.perf_counter() - start
-        _, f0_cov = coverage(surf, views, tc)
+        _, f0_cov = coverage(surf, views, ctx)
         start = time.perf_counter()
-        sc_views, sc_cov = set_cover_viewpoints(surf, tc, target=f0_cov)
+        sc_views, sc_cov = set_cover_viewpoints(surf, ctx, target=f0_cov)
         sc_time = time.perf_counter() - start
         print(f"{name:<15} {len(views):>8} {f0_cov:>7.3f} {f0_time:>6.2f}   {len(sc_views):>8} "
               f"{sc_cov:>7.3f} {sc_time:>6.2f}   {len(views) / len(sc_views):>11.2f} "

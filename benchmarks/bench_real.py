@@ -105,9 +105,8 @@ def run(name, part, world, values, baseline=True) -> dict:
            "setup_s": round(setup_s, 2), "setup_robot_s": round(loop.setup_robot_s, 2), **split}
     if baseline:  # greedy set cover to our final plan's predicted coverage, same cell
         start = time.perf_counter()
-        _, ours = coverage(loop.surf, loop.viewpoints, loop.tc, loop.sensor, loop.material)
-        views, reached = set_cover_viewpoints(loop.surf, loop.tc, loop.sensor, loop.material,
-                                              target=ours, reach_test=loop.reach_test)
+        _, ours = coverage(loop.surf, loop.viewpoints, loop.ctx)
+        views, reached = set_cover_viewpoints(loop.surf, loop.ctx, target=ours)
         row.update({"predicted_coverage": round(ours, 4), "set_cover_views": len(views),
                     "set_cover_coverage": round(reached, 4),
                     "set_cover_s": round(time.perf_counter() - start, 2)})

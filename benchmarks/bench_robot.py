@@ -11,6 +11,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 from core.constraints import TaskConstraints  # noqa: E402
+from core.planning.context import PlanContext  # noqa: E402
 from core.planning.coverage import surface  # noqa: E402
 from core.planning.initial import PlanSettings, initial_viewpoints  # noqa: E402
 from core.planning.reachable import ReachTest  # noqa: E402
@@ -28,7 +29,8 @@ def main():
             table_z = part.cell["table_z_mm"]
             test = ReachTest(robot, surf.mesh, table_z)
             # f0 as the loop runs it: only views the arm reaches
-            views, _ = initial_viewpoints(surf, tc, plan, reach_test=test, require_reach=True)
+            views, _ = initial_viewpoints(surf, PlanContext(tc, reach_test=test, require_reach=True),
+                                          plan)
             times, results = [], []
             for view in views:  # timed afresh, without the planner's cache
                 start = time.perf_counter()

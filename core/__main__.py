@@ -329,6 +329,7 @@ def _views(args) -> None:
 
     from core import settings
     from core.export import staged, write_viewpoints
+    from core.planning.context import PlanContext
     from core.planning.coverage import coverage, surface
     from core.planning.initial import initial_viewpoints
     from core.planning.reachable import ReachTest
@@ -343,9 +344,10 @@ def _views(args) -> None:
     start = time.perf_counter()
     require = settings.build("loop", values).require_reach
     test = ReachTest(settings.build("robot", values), surf.mesh, part.cell["table_z_mm"])
-    views, tiles = initial_viewpoints(surf, tc, plan, sensor, material, test, require)
+    ctx = PlanContext(tc, sensor, material, test, require)
+    views, tiles = initial_viewpoints(surf, ctx, plan)
     elapsed = time.perf_counter() - start
-    _, fraction = coverage(surf, views, tc, sensor, material)
+    _, fraction = coverage(surf, views, ctx)
     out = Path(args.out or Path("out") / part.name)
     with staged(out, last="viewpoints.csv") as folder:
         write_viewpoints(folder / "viewpoints.csv", views)
@@ -355,8 +357,8 @@ def _views(args) -> None:
           + f" -> {out / 'viewpoints.csv'}")
     if args.baseline:
         start = time.perf_counter()
-        baseline, covered = set_cover_viewpoints(surf, tc, sensor, material, target=fraction,
-                                                 seed=args.seed)
+        baseline, covered = set_cover_viewpoints(surf, PlanContext(tc, sensor, material),
+                                                 target=fraction, seed=args.seed)
         print(f"  set cover: {len(baseline)} viewpoints, predicted coverage {covered:.3f}, "
               f"{time.perf_counter() - start:.2f} s")
 

@@ -11,7 +11,7 @@ import open3d as o3d
 import trimesh
 
 from core.errors import InputError
-from core.settings import setting
+from core.settings import need, setting
 
 
 COLOURS = ("scale", "go_no_go", "decision")  # the error map's colourings
@@ -42,25 +42,21 @@ class MapSettings:
         "(2: about 95 %)")
 
     def __post_init__(self):
-        if not (np.isfinite(self.tolerance_mm) and self.tolerance_mm > 0):
-            raise InputError("map.tolerance_mm must be a positive number of mm")
-        if not (np.isfinite(self.voxel_mm) and self.voxel_mm > 0):
-            raise InputError("map.voxel_mm must be a positive number of mm")
-        if not (np.isfinite(self.outlier_mm) and self.outlier_mm > self.tolerance_mm):
-            raise InputError("map.outlier_mm must be a number of mm above map.tolerance_mm")
+        need(np.isfinite(self.tolerance_mm) and self.tolerance_mm > 0,
+             "map.tolerance_mm must be a positive number of mm")
+        need(np.isfinite(self.voxel_mm) and self.voxel_mm > 0,
+             "map.voxel_mm must be a positive number of mm")
+        need(np.isfinite(self.outlier_mm) and self.outlier_mm > self.tolerance_mm,
+             "map.outlier_mm must be a number of mm above map.tolerance_mm")
         low, high = np.array(self.datum_mm[:3]), np.array(self.datum_mm[3:])
-        if not (np.isfinite(self.datum_mm).all() and (not self.has_datum
-                                                      or (low < high).all())):
-            raise InputError("map.datum_mm is a box xmin x ymin x zmin x xmax x ymax x zmax "
-                             "(mm, part frame) with each min below its max, e.g. "
-                             "map.datum_mm=0x-200x-50x400x200x200; all zeros for none")
-        if self.registration not in ("icp", "robot"):
-            raise InputError("map.registration must be icp or robot")
-        if self.colours not in COLOURS:
-            raise InputError("map.colours must be scale, go_no_go or decision")
-        if not (np.isfinite(self.coverage_factor) and self.coverage_factor > 0):
-            raise InputError("map.coverage_factor must be a positive number (2 for the usual "
-                             "95 %)")
+        need(np.isfinite(self.datum_mm).all() and (not self.has_datum or (low < high).all()),
+             "map.datum_mm is a box xmin x ymin x zmin x xmax x ymax x zmax (mm, part frame) "
+             "with each min below its max, e.g. map.datum_mm=0x-200x-50x400x200x200; all "
+             "zeros for none")
+        need(self.registration in ("icp", "robot"), "map.registration must be icp or robot")
+        need(self.colours in COLOURS, "map.colours must be scale, go_no_go or decision")
+        need(np.isfinite(self.coverage_factor) and self.coverage_factor > 0,
+             "map.coverage_factor must be a positive number (2 for the usual 95 %)")
 
     @property
     def has_datum(self) -> bool:

@@ -19,6 +19,7 @@ from core.error_map import fused_rms_vs_truth
 from core.errors import InputError
 from core.evaluator import align, evaluate
 from core.planning.cone import ROLLS_DEG, cone_measurable, cone_views
+from core.planning.context import PlanContext
 from core.planning.coverage import (measurable, measurable_many, measured_by_any, ray_scene,
                                     sample_graph, surface)
 from core.planning.feedback import feedback_viewpoints
@@ -28,7 +29,7 @@ from core.planning.reachable import ReachTest
 from core.planning.residual import THIN, thinned
 from core.robot import Reach
 from core.scanner import build_world_scene, measure
-from core.settings import setting
+from core.settings import need, setting
 from core.uncertainty import consensus, pose_sigma_mm
 
 ANCHORS = 120  # cones of candidate views the measurable surface is predicted from
@@ -86,18 +87,18 @@ class LoopSettings:
         "view measures is 'unreachable', out of u_k; false: a sensor-only study")
 
     def __post_init__(self):
-        if not (math.isfinite(self.q_tol) and self.q_tol > 0):
-            raise InputError(f"loop.q_tol must be a positive number (got {self.q_tol!r})")
-        if not (math.isfinite(self.w) and self.w >= 0):
-            raise InputError(f"loop.w must be zero or positive (got {self.w!r})")
-        if not (isinstance(self.max_iter, int) and 0 <= self.max_iter <= 100):
-            raise InputError(f"loop.max_iter must be a whole number 0-100 (got {self.max_iter!r})")
-        if not (math.isfinite(self.sigma_target_mm) and self.sigma_target_mm > 0):
-            raise InputError("loop.sigma_target_mm must be a positive number of mm")
-        if not (isinstance(self.max_shots, int) and 1 <= self.max_shots <= 256):
-            raise InputError("loop.max_shots must be a whole number from 1 to 256")
-        if not (isinstance(self.max_new, int) and self.max_new >= 1):
-            raise InputError("loop.max_new must be a whole number of at least 1")
+        need(math.isfinite(self.q_tol) and self.q_tol > 0,
+             f"loop.q_tol must be a positive number (got {self.q_tol!r})")
+        need(math.isfinite(self.w) and self.w >= 0,
+             f"loop.w must be zero or positive (got {self.w!r})")
+        need(isinstance(self.max_iter, int) and 0 <= self.max_iter <= 100,
+             f"loop.max_iter must be a whole number 0-100 (got {self.max_iter!r})")
+        need(math.isfinite(self.sigma_target_mm) and self.sigma_target_mm > 0,
+             "loop.sigma_target_mm must be a positive number of mm")
+        need(isinstance(self.max_shots, int) and 1 <= self.max_shots <= 256,
+             "loop.max_shots must be a whole number from 1 to 256")
+        need(isinstance(self.max_new, int) and self.max_new >= 1,
+             "loop.max_new must be a whole number of at least 1")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -157,6 +158,13 @@ class FeedbackLoop:
         Seed of the world's noise and pose error: the same seed gives the same run.
     calibration : core.calibration.Calibration, optional
         The sensor's calibration Γ reconstructs with (None: the nominal pinhole pair).
+
+    Attributes
+    ----------
+    ctx : PlanContext
+        What f0, g_k and the measurable surface know: TC, the sensor, the nominal material,
+        the arm's reach test and ``loop.require_reach`` (each also read as ``loop.tc``,
+        ``loop.sensor``, ...).
     """
 
     def __init__(self, part, world=None, values: dict | None = None, seed: int = 0,
@@ -165,9 +173,7 @@ class FeedbackLoop:
         self.calibration = calibration
         self.values = dict(values)  # the settings this plan was made with
         self.seed = seed
-        self.tc = registry.build("tc", values)
-        self.sensor = registry.build("sensor", values)
-        self.material = registry.build("material", values)
+        tc, sensor, material = (registry.build(name, values) for name in ("tc", "sensor", "material"))
         self.plan = registry.build("plan", values)
         self.settings = registry.build("loop", values)
         world_settings = registry.build("world", values)
@@ -175,16 +181,14 @@ class FeedbackLoop:
         self.part = part
         start = time.perf_counter()
         # the world, for Γ only; everything else below is the planner's own knowledge
-        self._world = build_world_scene(part, world, world_settings, self.material)
+        self._world = build_world_scene(part, world, world_settings, material)
         self._truth = world  # for Table 1's truth column only: f0, Λ and g_k never read it
         # the planner's samples of M do not follow the world's noise seed: one TC, one f0
         self.surf = surface(part, self.plan.fixture_z(part), self.plan.coverage_spacing_mm)
-        self.require_reach = self.settings.require_reach
         table_z = part.cell["table_z_mm"] if part.cell else None
-        self.reach_test = ReachTest(self.robot, self.surf.mesh, table_z)
-        self.viewpoints, _ = initial_viewpoints(
-            self.surf, self.tc, self.plan, self.sensor, self.material, self.reach_test,
-            self.require_reach)
+        self.ctx = PlanContext(tc, sensor, material, ReachTest(self.robot, self.surf.mesh, table_z),
+                               self.settings.require_reach)
+        self.viewpoints, _ = initial_viewpoints(self.surf, self.ctx, self.plan)
         if not self.viewpoints:
             raise InputError(
                 f"f0 found no viewpoint for {part.name} that the {self.robot.title} reaches"
@@ -207,6 +211,13 @@ class FeedbackLoop:
         self._elapsed = self._setup_s
         self._graph = sample_graph(self.surf, 2.0 * self.surf.spacing_mm)
         self._fused: dict = {}  # each scan's share of the fused surface, computed once
+
+    tc = property(lambda self: self.ctx.tc, doc="TaskConstraints the plan is for.")
+    sensor = property(lambda self: self.ctx.sensor, doc="SensorConfig the plan is for.")
+    material = property(lambda self: self.ctx.material, doc="The nominal PhongMaterial.")
+    reach_test = property(lambda self: self.ctx.reach_test, doc="The arm's ReachTest.")
+    require_reach = property(lambda self: self.ctx.require_reach,
+                             doc="Only views the arm holds are planned (loop.require_reach).")
 
     def reach(self, viewpoint) -> Reach:
         """The arm's reach of ``viewpoint`` with its sensor, clear of the part and the table,
@@ -302,10 +313,10 @@ class FeedbackLoop:
         cones aimed near it gave no held view for is unreachable.
         """
         surf, tc = self.surf, self.tc
-        reach_seen = measured_by_any(surf, self.viewpoints, tc, self.sensor, self.material)
+        reach_seen = measured_by_any(surf, self.viewpoints, self.ctx)
         sensor_seen = reach_seen.copy()
         open_ = np.flatnonzero(surf.expected & ~reach_seen)
-        sensor_seen[open_] = cone_measurable(surf, open_, tc, self.sensor, self.material)
+        sensor_seen[open_] = cone_measurable(surf, open_, self.ctx)
         self.witnesses = []  # views (held by the arm) that first made samples measurable
         if not self.require_reach:
             return sensor_seen, sensor_seen
@@ -346,12 +357,11 @@ class FeedbackLoop:
         surf, tc = self.surf, self.tc
         views = cone_views(surf.points[anchor], surf.normals[anchor], tc, standoff_mm,
                            fixture_z=surf.fixture_z, cause="uncovered")
-        sees_anchor = measurable_many(surf, views, tc, self.sensor, self.material,
-                                      [anchor])[:, 0]
+        sees_anchor = measurable_many(surf, views, self.ctx, [anchor])[:, 0]
         cell, first = thinned(surf.points[region], THIN * surf.spacing_mm)
         seen = np.zeros((len(views), len(first)), bool)  # judged for those that see it
         seen[sees_anchor] = measurable_many(surf, [v for v, s in zip(views, sees_anchor) if s],
-                                            tc, self.sensor, self.material, region[first])
+                                            self.ctx, region[first])
         gains = seen @ np.bincount(cell, surf.weight[region], len(first))
         per_direction = gains.reshape(len(ROLLS_DEG), -1)
         best_roll = per_direction.argmax(axis=0)
@@ -361,7 +371,7 @@ class FeedbackLoop:
                 break
             held = self.reach_test(views[i])
             if held is not None:
-                return held, measurable(surf, held, tc, self.sensor, self.material, region)
+                return held, measurable(surf, held, self.ctx, region)
         return None, None
 
     def _share(self, mask) -> float:
@@ -430,11 +440,9 @@ class FeedbackLoop:
             self.stop = {"reason": "max_iterations", "k": k}
         else:
             self._pending = feedback_viewpoints(
-                self.surf, ev, self.viewpoints, k + 1, self.tc, self.sensor, self.material,
+                self.surf, ev, self.viewpoints, k + 1, self.ctx,
                 sigma_target_mm=loop.sigma_target_mm, max_shots=loop.max_shots,
-                max_new=loop.max_new, reach_test=self.reach_test,
-                require_reach=self.require_reach, witnesses=self.witnesses,
-                measurable_mask=self.measurable)
+                max_new=loop.max_new, witnesses=self.witnesses, measurable_mask=self.measurable)
             self.viewpoints = self.viewpoints + self._pending
             if not self._pending:
                 self.stop = {"reason": "no_new_viewpoints", "k": k}

@@ -12,6 +12,7 @@ import scipy.sparse
 import scipy.sparse.csgraph
 import trimesh
 
+from core.compiled import in_ranges, jit
 from core.errors import InputError
 
 UNITS = {"mm": 1.0, "m": 1000.0, "in": 25.4}
@@ -550,22 +551,33 @@ def corner_normals(mesh: trimesh.Trimesh, crease_deg: float = 30.0) -> np.ndarra
     edges stay sharp. Interpolated over a triangle with barycentric weights, this is the
     normal that Phong shading uses.
     """
-    faces, normals = mesh.faces, mesh.face_normals
+    faces, normals = mesh.faces, np.ascontiguousarray(mesh.face_normals, dtype=np.float64)
     weighted = normals * mesh.area_faces[:, None]
-    corner_vertex = faces.ravel()
-    corner_face = np.repeat(np.arange(len(faces)), 3)
-    order = np.argsort(corner_vertex, kind="stable")
+    corner_vertex = faces.ravel().astype(np.int64)
+    order = np.argsort(corner_vertex, kind="stable")  # the corners of each vertex, together
     counts = np.bincount(corner_vertex, minlength=len(mesh.vertices))
     starts = np.concatenate([[0], np.cumsum(counts)[:-1]])
-    # every pair (corner, other corner at the same vertex), built without a loop
-    size = counts[corner_vertex[order]]
-    first = np.repeat(order, size)
-    offset = np.arange(size.sum()) - np.repeat(np.cumsum(size) - size, size)
-    second = order[np.repeat(starts[corner_vertex[order]], size) + offset]
-    f1, f2 = corner_face[first], corner_face[second]
-    keep = np.einsum("ij,ij->i", normals[f1], normals[f2]) >= np.cos(np.radians(crease_deg))
     total = np.zeros((len(corner_vertex), 3))
-    np.add.at(total, first[keep], weighted[f2[keep]])
+    in_ranges(_corner_sums, len(corner_vertex), corner_vertex, order, starts, counts, normals,
+              weighted, np.cos(np.radians(crease_deg)), total)
     length = np.linalg.norm(total, axis=1, keepdims=True)
-    total = np.where(length > 0, total / np.where(length > 0, length, 1), normals[corner_face])
+    own = np.repeat(normals, 3, axis=0)
+    total = np.where(length > 0, total / np.where(length > 0, length, 1), own)
     return total.reshape(-1, 3, 3)
+
+
+@jit
+def _corner_sums(start, stop, corner_vertex, order, starts, counts, normals, weighted, cos_crease,
+                 total):
+    """total[c] = Σ weighted[f'] over the corners c' at c's vertex whose face f' lies within
+    the crease of c's face (corners ``start``..``stop``; corner c belongs to face c // 3)."""
+    for c in range(start, stop):
+        f = c // 3
+        v = corner_vertex[c]
+        for j in range(starts[v], starts[v] + counts[v]):
+            g = order[j] // 3
+            if (normals[f, 0] * normals[g, 0] + normals[f, 1] * normals[g, 1]
+                    + normals[f, 2] * normals[g, 2]) >= cos_crease:
+                total[c, 0] += weighted[g, 0]
+                total[c, 1] += weighted[g, 1]
+                total[c, 2] += weighted[g, 2]

@@ -22,6 +22,7 @@ import numpy as np
 from core import settings as registry
 from core.cell import place, stable_poses
 from core.errors import InputError
+from core.planning.context import PlanContext
 from core.planning.coverage import measurable_many, surface
 from core.planning.reachable import ReachTest
 from core.planning.setcover import candidates
@@ -107,8 +108,8 @@ def auto_place(part, values: dict | None = None, progress=None) -> list[Placemen
     """
     values = dict(values or {})
     cell = registry.build("cell", values)
-    tc, sensor = registry.build("tc", values), registry.build("sensor", values)
-    material, plan = registry.build("material", values), registry.build("plan", values)
+    ctx = PlanContext(*(registry.build(name, values) for name in ("tc", "sensor", "material")))
+    plan = registry.build("plan", values)
     robot = registry.build("robot", values)
     poses = stable_poses(part.mesh)
     searched = list(range(min(POSES, len(poses))))
@@ -157,10 +158,10 @@ def auto_place(part, values: dict | None = None, progress=None) -> list[Placemen
                 continue
         surf = surface(reference, cell.table_z_mm, plan.coverage_spacing_mm)
         # one roll per view: the reach test tries the others itself
-        views = candidates(surf, tc, count=CANDIDATES, rotations_deg=(0.0,))
+        views = candidates(surf, ctx.tc, count=CANDIDATES, rotations_deg=(0.0,))
         if not views:  # nothing of it faces up off the table
             continue
-        matrix = measurable_many(surf, views, tc, sensor, material)
+        matrix = measurable_many(surf, views, ctx)
         prepared[pose] = (reference, views, matrix, np.where(surf.expected, surf.weight, 0.0))
         for turn in TURNS_DEG:
             score(pose, turn, (0.0, 0.0))

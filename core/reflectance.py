@@ -8,8 +8,7 @@ import math
 import numpy as np
 
 from core.compiled import jit, ufunc
-from core.errors import InputError
-from core.settings import setting
+from core.settings import need, setting
 
 
 @dataclasses.dataclass(frozen=True)
@@ -30,13 +29,12 @@ class PhongMaterial:
     def __post_init__(self):
         for name in ("ka", "kd", "ks", "albedo"):
             value = getattr(self, name)
-            if not (isinstance(value, (int, float)) and math.isfinite(value)
-                    and 0.0 <= value <= 1.0):
-                raise InputError(f"material.{name} must lie between 0 and 1 (got {value!r})")
-        if not (isinstance(self.n, (int, float)) and math.isfinite(self.n)
-                and 1.0 <= self.n <= 10000.0):
-            raise InputError(f"material.n (Phong exponent) must lie between 1 and 10000 "
-                             f"(got {self.n!r}); about 5 for matte paint, 100+ for polish")
+            need(isinstance(value, (int, float)) and math.isfinite(value) and 0.0 <= value <= 1.0,
+                 f"material.{name} must lie between 0 and 1 (got {value!r})")
+        need(isinstance(self.n, (int, float)) and math.isfinite(self.n)
+             and 1.0 <= self.n <= 10000.0,
+             f"material.n (Phong exponent) must lie between 1 and 10000 (got {self.n!r}); "
+             "about 5 for matte paint, 100+ for polish")
 
 
 def reflect(directions, normals):

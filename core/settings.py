@@ -58,7 +58,15 @@ def setting(default, unit: str, meaning: str, *, choices: tuple | None = None):
 
 
 def need(ok: bool, message: str) -> None:
-    """Raise :class:`InputError` with ``message`` unless ``ok``: validation in one line."""
+    """Raise :class:`InputError` with ``message`` unless ``ok``: validation in one line.
+
+    The one idiom of a settings record's ``__post_init__`` (TC, sensor, material, plan, loop,
+    map, world, robot, cell): each field's condition stated as what must hold. Code that
+    meets bad input elsewhere (a file, a mesh, a command line) raises :class:`InputError`
+    where it finds it, with ``from`` the library's error when it translates one; so does a
+    :class:`~core.viewpoint.Viewpoint`, built by the thousand in the planner's searches, since
+    ``need`` formats its message whether or not the check fails.
+    """
     if not ok:
         raise InputError(message)
 

@@ -17,7 +17,7 @@ import trimesh
 
 from core.errors import InputError
 from core.reflectance import PhongMaterial
-from core.settings import setting
+from core.settings import need, setting
 
 
 @dataclasses.dataclass(frozen=True)
@@ -55,14 +55,11 @@ class WorldSettings:
         for f in dataclasses.fields(self):
             value = getattr(self, f.name)
             signed = f.name in self.SIGNED
-            if not (isinstance(value, (int, float)) and np.isfinite(value)
-                    and (signed or value >= 0)):
-                raise InputError(f"world.{f.name} must be "
-                                 f"{'a finite number' if signed else 'zero or a positive number'}"
-                                 f" (got {value!r})")
-        if self.projector_gamma <= 0:
-            raise InputError(f"world.projector_gamma must be positive (got "
-                             f"{self.projector_gamma!r}); 1 is a linear projector")
+            need(isinstance(value, (int, float)) and np.isfinite(value) and (signed or value >= 0),
+                 f"world.{f.name} must be "
+                 f"{'a finite number' if signed else 'zero or a positive number'} (got {value!r})")
+        need(self.projector_gamma > 0, f"world.projector_gamma must be positive (got "
+             f"{self.projector_gamma!r}); 1 is a linear projector")
 
     @property
     def distortion(self) -> tuple[float, float, float, float, float]:

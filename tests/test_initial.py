@@ -7,6 +7,7 @@ import trimesh
 from core.constraints import TaskConstraints
 from core.errors import InputError
 from core.part import load_part
+from core.planning.context import PlanContext
 from core.planning.coverage import coverage, surface
 from core.planning.initial import PlanSettings, initial_viewpoints, prune
 from core.planning.patches import segment
@@ -14,6 +15,7 @@ from core.planning.setcover import greedy_cover, set_cover_viewpoints
 from core.samples import load_sample
 
 TC = TaskConstraints()
+CTX = PlanContext(TC)
 
 
 def grid_sheet(length, width, step=20.0):
@@ -34,7 +36,7 @@ def as_part(mesh):
 
 def plan(part, settings=PlanSettings()):
     surf = surface(part, settings.fixture_z(part))
-    views, tiles = initial_viewpoints(surf, TC, settings)
+    views, tiles = initial_viewpoints(surf, CTX, settings)
     return surf, views, tiles
 
 
@@ -49,7 +51,7 @@ def test_a_plate_of_two_fields_gets_two_viewpoints_at_the_standoff():
         assert abs(view.position[0]) == pytest.approx(TC.fov_mm[0] / 2, abs=3.0)
         depth = (surf.mesh.triangles[tile.faces].reshape(-1, 3) - view.position) @ view.direction
         assert depth.min() >= near and depth.max() <= far
-    _, fraction = coverage(surf, views, TC)
+    _, fraction = coverage(surf, views, CTX)
     assert fraction >= 0.95
 
 
@@ -61,7 +63,7 @@ def test_a_box_on_the_fixture_gets_its_five_visible_faces_and_none_from_below():
     assert {tuple(d) for d in np.abs(directions) * np.sign(directions)} == \
         {tuple(float(x) for x in e) for e in expected}
     assert len(views) == 5 and all(v.position[2] >= 0 for v in views)
-    covered, fraction = coverage(surf, views, TC)
+    covered, fraction = coverage(surf, views, CTX)
     assert fraction >= 0.95
     assert not surf.expected[surf.normals[:, 2] < -0.99].any()  # the bottom rests on the table
 
@@ -70,7 +72,7 @@ def test_a_box_on_the_fixture_gets_its_five_visible_faces_and_none_from_below():
 def test_predicted_coverage_of_v0_is_high_at_default_tc(name):
     part, _ = load_sample(name)  # the planner is given M only, never the world
     surf, views, _ = plan(part)
-    assert coverage(surf, views, TC)[1] >= 0.95
+    assert coverage(surf, views, CTX)[1] >= 0.95
 
 
 def test_the_pillar_falls_into_a_handful_of_tight_patches():
@@ -98,7 +100,7 @@ def test_a_pocket_wall_seen_through_the_part_gets_a_tilted_view():
     # (the pocket is x 10..80, y -35..35, z 15..60 in the part's frame)
     walls = ((np.abs(surf.normals[:, 2]) < 0.1) & (local[:, 0] > 9.5) & (local[:, 0] < 80.5)
              & (np.abs(local[:, 1]) < 35.5) & (local[:, 2] > 15))
-    covered, _ = coverage(surf, views, TC)
+    covered, _ = coverage(surf, views, CTX)
     assert walls.sum() > 200 and covered[walls].mean() > 0.8
     assert any(abs(v.direction[2]) > 0.2 and abs(v.direction[2]) < 0.95 for v in views)
 
@@ -117,7 +119,7 @@ def test_greedy_cover_takes_the_largest_gain_first_and_stops_at_the_target():
 def test_set_cover_baseline_reaches_its_target_on_the_pillar():
     part, _ = load_sample("pillar")
     surf = surface(part, PlanSettings().fixture_z(part))
-    views, fraction = set_cover_viewpoints(surf, TC, target=0.95, count=120)
+    views, fraction = set_cover_viewpoints(surf, CTX, target=0.95, count=120)
     assert fraction >= 0.95 and 1 <= len(views) <= 12
 
 
@@ -128,7 +130,7 @@ def test_guard_rails_refuse_a_field_far_too_large_or_far_too_small():
     part, _ = load_sample("pillar")
     small = TaskConstraints(fov_mm=(8.0, 6.4), standoff_mm=600.0)
     with pytest.raises(InputError, match="plan.max_viewpoints"):
-        initial_viewpoints(surface(part, None), small, PlanSettings())
+        initial_viewpoints(surface(part, None), PlanContext(small), PlanSettings())
 
 
 @pytest.mark.parametrize("kwargs, message", [

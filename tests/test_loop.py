@@ -8,6 +8,7 @@ from core import settings
 from core.constraints import TaskConstraints
 from core.evaluator import evaluate
 from core.loop import FeedbackLoop, LoopSettings
+from core.planning.context import PlanContext
 from core.planning.coverage import surface
 from core.planning.feedback import feedback_viewpoints, mirror_angle_deg
 from core.reflectance import PhongMaterial
@@ -97,7 +98,7 @@ def test_glare_on_the_dome_becomes_a_reflection_defect_and_a_view_that_fills_it(
     first = evaluate(surf, measurable & (surf.normals[:, 2] > 0.5), scans, tc, sensor)
     glare = [h for h in first.holes if h.cause == "reflection"]
     assert glare and max(h.area_mm2 for h in glare) > 100.0
-    new = feedback_viewpoints(surf, first, [view], 1, tc, sensor, material)
+    new = feedback_viewpoints(surf, first, [view], 1, PlanContext(tc, sensor, material))
     reflection = [v for v in new if v.cause == "reflection"]
     assert reflection
     spot = max(glare, key=lambda h: h.area_mm2).samples

@@ -14,6 +14,7 @@ from core.constraints import TaskConstraints
 from core.loop import FeedbackLoop
 from core.part import load_part
 from core.planning.cone import cone_measurable, cone_views
+from core.planning.context import PlanContext
 from core.planning.coverage import coverage, measurable, measurable_many, surface
 from core.planning.feedback import Cluster, split
 from core.planning.initial import PlanSettings, initial_viewpoints
@@ -23,6 +24,7 @@ from core.samples import load_sample
 TC = TaskConstraints()
 POCKET_TC = TaskConstraints(fov_mm=(100.0, 80.0), standoff_mm=300.0, theta1_deg=45.0,
                             theta2_deg=45.0)
+CTX, POCKET = PlanContext(TC), PlanContext(POCKET_TC)
 
 
 def as_part(mesh, name="test"):
@@ -32,7 +34,7 @@ def as_part(mesh, name="test"):
 def f0(part, tc=TC):
     settings_ = PlanSettings()
     surf = surface(part, settings_.fixture_z(part))
-    views, _ = initial_viewpoints(surf, tc, settings_)
+    views, _ = initial_viewpoints(surf, PlanContext(tc), settings_)
     return surf, views
 
 
@@ -57,7 +59,7 @@ def test_f0_plans_the_same_views_for_a_turned_ring_tessellated_ten_times_finer()
         part = as_part(ring.apply_translation([0, 0, 20.0]))
         surf, views = f0(part)
         counts.append(len(views))
-        covered.append(coverage(surf, views, TC)[1])
+        covered.append(coverage(surf, views, CTX)[1])
     assert counts[0] == counts[1]
     assert min(covered) >= 0.9 and abs(covered[0] - covered[1]) < 0.05
 
@@ -78,19 +80,19 @@ def test_a_plate_with_many_small_bores_gets_views_by_area_not_one_per_bore():
     # the top, the four sides and tilted views into the bores, which share their direction's
     # tiles: 36 bores more, fewer than one view more for every four of them
     assert len(views_many) <= 16 and len(views_many) - len(views_few) < 36 / 4
-    assert coverage(surf, views_many, TC)[1] >= 0.9
+    assert coverage(surf, views_many, CTX)[1] >= 0.9
 
 
 def test_the_batched_prediction_is_the_prediction_of_each_view_alone():
     part, _ = load_sample("step_block")
     surf = surface(part, PlanSettings().fixture_z(part))
     views = candidates(surf, TC, count=8) + cone_views(surf.points[0], surf.normals[0], TC)[:30]
-    batch = measurable_many(surf, views, TC)
-    alone = np.array([measurable(surf, v, TC) for v in views])
+    batch = measurable_many(surf, views, CTX)
+    alone = np.array([measurable(surf, v, CTX) for v in views])
     np.testing.assert_array_equal(batch, alone)
     assert batch.sum() > 10_000  # the views see a good deal, so the check has teeth
     subset = np.arange(0, len(surf.points), 7)
-    np.testing.assert_array_equal(measurable_many(surf, views, TC, subset=subset), batch[:, subset])
+    np.testing.assert_array_equal(measurable_many(surf, views, CTX, subset=subset), batch[:, subset])
 
 
 def test_the_candidate_space_sees_a_deep_pockets_walls_that_straight_views_cannot():
@@ -100,8 +102,8 @@ def test_the_candidate_space_sees_a_deep_pockets_walls_that_straight_views_canno
     assert len(walls) > 300
     # straight down each wall sample's normal the camera stands inside the block: blind
     straight = candidates(surf, POCKET_TC, count=400, raise_deg=())
-    seen_straight = measurable_many(surf, straight, POCKET_TC, subset=walls).any(axis=0)
-    seen_cone = cone_measurable(surf, walls, POCKET_TC)
+    seen_straight = measurable_many(surf, straight, POCKET, subset=walls).any(axis=0)
+    seen_cone = cone_measurable(surf, walls, POCKET)
     assert seen_straight.mean() < 0.05
     # over the rim: the upper part of each 80 mm wall, seen from above within θ2 = 45° by
     # the camera and θ1 = 45° by the projector beside it

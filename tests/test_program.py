@@ -8,9 +8,9 @@ import trimesh
 
 from core import program as prog
 from core import settings
-from core.constraints import TaskConstraints
 from core.errors import InputError
 from core.loop import FeedbackLoop
+from core.planning.context import PlanContext
 from core.planning.coverage import surface
 from core.planning.initial import PlanSettings, initial_viewpoints
 from core.planning.reachable import ReachTest
@@ -91,8 +91,7 @@ def test_program_joint_targets_put_the_camera_at_its_viewpoints_by_forward_kinem
     surf = surface(part, plan.fixture_z(part))
     robot = RobotSettings()
     test = ReachTest(robot, surf.mesh, -500.0)
-    views, _ = initial_viewpoints(surf, TaskConstraints(), plan, reach_test=test,
-                                  require_reach=True)
+    views, _ = initial_viewpoints(surf, PlanContext(reach_test=test, require_reach=True), plan)
     reaches = [test.reach(v) for v in views]
     program = robot_program(views, reaches, robot, surf.mesh, -500.0)
     assert len(program["targets"]) == len(views) >= 3

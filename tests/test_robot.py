@@ -97,7 +97,7 @@ def test_a_pose_whose_every_configuration_has_joint_5_near_zero_is_a_wrist_singu
 
 @pytest.mark.parametrize("name", ["pillar", "step_block", "glossy_dome", "two_tone_plate"])
 def test_every_view_of_v0_is_reachable_when_reach_is_required(name):
-    from core.constraints import TaskConstraints
+    from core.planning.context import PlanContext
     from core.planning.coverage import surface
     from core.planning.initial import PlanSettings, initial_viewpoints
     from core.samples import load_sample
@@ -111,8 +111,7 @@ def test_every_view_of_v0_is_reachable_when_reach_is_required(name):
 
     table_z = plan.fixture_z(part)
     test = ReachTest(mesh=surf.mesh, table_z=table_z)
-    views, _ = initial_viewpoints(surf, TaskConstraints(), plan, reach_test=test,
-                                  require_reach=True)
+    views, _ = initial_viewpoints(surf, PlanContext(reach_test=test, require_reach=True), plan)
     assert len(views) >= 2
     settings = RobotSettings()
     for view in views:  # the joints the arm holds it with: at the view, clear, within limits

@@ -17,9 +17,8 @@ import numpy as np
 
 from core import sensor as instrument
 from core.constraints import TaskConstraints
+from core.planning.context import PlanContext
 from core.planning.coverage import Surface, unoccluded
-from core.reflectance import PhongMaterial
-from core.sensor import SensorConfig
 from core.viewpoint import Viewpoint
 
 POLAR_SHARES = (0.0, 1 / 3, 2 / 3, 0.9)  # tilts from the normal, as shares of θ2
@@ -96,8 +95,7 @@ def cone_views(target, normal, tc: TaskConstraints, standoff_mm: float | None = 
     return out
 
 
-def cone_measurable(surf: Surface, index, tc: TaskConstraints, sensor: SensorConfig | None = None,
-                    material: PhongMaterial | None = None) -> np.ndarray:
+def cone_measurable(surf: Surface, index, ctx: PlanContext) -> np.ndarray:
     """(m,) bool: whether some view of its own cone (:func:`cone_views` aimed at it, at the
     standoff) is predicted to measure each sample of ``index`` (m,) int.
 
@@ -106,8 +104,7 @@ def cone_measurable(surf: Surface, index, tc: TaskConstraints, sensor: SensorCon
     angle θ1, the nominal light (Eqn 2.11) and the two ray tests, all pairs (sample, view) at
     once: m x 76 pairs and up to two rays each in one batch.
     """
-    sensor = sensor or SensorConfig()
-    material = material or PhongMaterial()
+    tc, sensor = ctx.tc, ctx.sensor
     index = np.asarray(index, int)
     if not len(index):
         return np.zeros(0, bool)
@@ -132,7 +129,7 @@ def cone_measurable(surf: Surface, index, tc: TaskConstraints, sensor: SensorCon
     sample, d, r = np.nonzero(ok & surf.expected[index][:, None, None])
     to_cam = -directions[sample, d]
     white = instrument.projector_light(normals[sample], to_proj[sample, d, r], to_cam,
-                                       distance[sample, d, r], dataclasses.asdict(material),
+                                       distance[sample, d, r], dataclasses.asdict(ctx.material),
                                        tc, sensor)
     bright = (white / 2 >= sensor.min_modulation_dn) & (white < sensor.full_scale_dn)
     sample, d, r = sample[bright], d[bright], r[bright]

@@ -13,10 +13,8 @@ import scipy.spatial
 import trimesh
 
 from core import sensor as instrument
-from core.constraints import TaskConstraints
 from core.part import Part
-from core.reflectance import PhongMaterial
-from core.sensor import SensorConfig
+from core.planning.context import PlanContext
 from core.viewpoint import Viewpoint, sensor_frame
 
 ON_FIXTURE_MM = 0.5  # a face this close to the fixture plane, facing down, rests on it
@@ -116,11 +114,11 @@ def unoccluded(scene, points, targets) -> np.ndarray:
 PAIRS_PER_BATCH = 2_000_000  # view-sample pairs judged at once (memory: ~100 B a pair)
 
 
-def _in_view(surf: Surface, viewpoints, tc: TaskConstraints, sensor: SensorConfig,
-             material: PhongMaterial, index: np.ndarray):
+def _in_view(surf: Surface, viewpoints, ctx: PlanContext, index: np.ndarray):
     """The pairs (view, sample) of ``viewpoints`` (V) and samples ``index`` (m,) where the view
     sees the sample but for occlusion: (view (p,) int, sample (p,) int, cameras (V, 3),
     projectors (V, 3)), all views at once in the sensor frames."""
+    tc, sensor = ctx.tc, ctx.sensor
     poses = np.array([sensor_frame(v) for v in viewpoints])  # (V, 4, 4)
     cam, proj = instrument.camera(tc), instrument.projector(tc, sensor)
     cameras = poses[:, :3, 3]
@@ -148,17 +146,17 @@ def _in_view(surf: Surface, viewpoints, tc: TaskConstraints, sensor: SensorConfi
     to_proj /= distance[:, None]
     cos2, cos1 = np.cos(np.radians([tc.theta2_deg, tc.theta1_deg]))
     facing = (np.einsum("ij,ij->i", n, to_cam) >= cos2) & (np.einsum("ij,ij->i", n, to_proj) >= cos1)
-    white = instrument.projector_light(n, to_proj, to_cam, distance, dataclasses.asdict(material),
+    white = instrument.projector_light(n, to_proj, to_cam, distance, dataclasses.asdict(ctx.material),
                                        tc, sensor)
     # the room's light is the world's and unknown here: judge the projector's light alone
     keep = facing & (white / 2 >= sensor.min_modulation_dn) & (white < sensor.full_scale_dn)
     return view[keep], sample[keep], cameras, projectors
 
 
-def measurable_many(surf: Surface, viewpoints, tc: TaskConstraints,
-                    sensor: SensorConfig | None = None, material: PhongMaterial | None = None,
+def measurable_many(surf: Surface, viewpoints, ctx: PlanContext,
                     subset: np.ndarray | None = None) -> np.ndarray:
-    """(V, n) bool: samples the planner predicts each of ``viewpoints`` measures.
+    """(V, n) bool: samples the planner predicts each of ``viewpoints`` measures, from what
+    ``ctx`` knows (TC, the sensor, the nominal material).
 
     With ``subset`` (m,) int, only those samples are judged and the result is (V, m).
 
@@ -169,8 +167,6 @@ def measurable_many(surf: Surface, viewpoints, tc: TaskConstraints,
     judged for all views and samples at once; the ray tests go to Open3D in two batches (to
     the view's camera for every pair kept, then to its projector where the camera sees).
     """
-    sensor = sensor or SensorConfig()
-    material = material or PhongMaterial()
     index = np.arange(len(surf.points)) if subset is None else np.asarray(subset, int)
     seen = np.zeros((len(viewpoints), len(index)), bool)
     if not len(viewpoints) or not len(index):
@@ -180,7 +176,7 @@ def measurable_many(surf: Surface, viewpoints, tc: TaskConstraints,
     step = max(1, PAIRS_PER_BATCH // len(index))
     for first in range(0, len(viewpoints), step):  # a batch of views at a time
         view, sample, cameras, projectors = _in_view(
-            surf, viewpoints[first:first + step], tc, sensor, material, index)
+            surf, viewpoints[first:first + step], ctx, index)
         if not len(view):
             continue
         # the camera's rays first, then the projector's for the pairs whose camera sees
@@ -191,29 +187,24 @@ def measurable_many(surf: Surface, viewpoints, tc: TaskConstraints,
     return seen
 
 
-def measurable(surf: Surface, viewpoint: Viewpoint, tc: TaskConstraints,
-               sensor: SensorConfig | None = None, material: PhongMaterial | None = None,
+def measurable(surf: Surface, viewpoint: Viewpoint, ctx: PlanContext,
                subset: np.ndarray | None = None) -> np.ndarray:
     """(n,) bool: samples the planner predicts this viewpoint measures
     (:func:`measurable_many` for one view); with ``subset``, the result has its length."""
-    return measurable_many(surf, [viewpoint], tc, sensor, material, subset)[0]
+    return measurable_many(surf, [viewpoint], ctx, subset)[0]
 
 
-def measured_by_any(surf: Surface, viewpoints, tc: TaskConstraints,
-                    sensor: SensorConfig | None = None, material: PhongMaterial | None = None,
-                    batch: int = 64) -> np.ndarray:
+def measured_by_any(surf: Surface, viewpoints, ctx: PlanContext, batch: int = 64) -> np.ndarray:
     """(n,) bool: samples some of ``viewpoints`` is predicted to measure, ``batch`` views per
     ray batch (memory stays at batch x n)."""
     covered = np.zeros(len(surf.points), bool)
     for start in range(0, len(viewpoints), batch):  # a few batches of many views each
-        covered |= measurable_many(surf, viewpoints[start:start + batch], tc, sensor,
-                                   material).any(axis=0)
+        covered |= measurable_many(surf, viewpoints[start:start + batch], ctx).any(axis=0)
     return covered
 
 
-def coverage(surf: Surface, viewpoints, tc: TaskConstraints, sensor: SensorConfig | None = None,
-             material: PhongMaterial | None = None) -> tuple[np.ndarray, float]:
+def coverage(surf: Surface, viewpoints, ctx: PlanContext) -> tuple[np.ndarray, float]:
     """Samples some viewpoint measures, and their share of the expected area (0..1)."""
-    covered = measured_by_any(surf, list(viewpoints), tc, sensor, material)
+    covered = measured_by_any(surf, list(viewpoints), ctx)
     total = surf.expected_area_mm2
     return covered, float(surf.weight[covered].sum() / total) if total else 0.0

@@ -34,9 +34,9 @@ from core import sensor as instrument
 from core.constraints import TaskConstraints
 from core.evaluator import Evaluation
 from core.planning.cone import cone_views
+from core.planning.context import PlanContext
 from core.planning.coverage import Surface, measurable, measurable_many
 from core.planning.initial import patch_axes, tiles
-from core.planning.reachable import pick
 from core.reflectance import PhongMaterial, reflect
 from core.sensor import SensorConfig
 from core.viewpoint import Viewpoint, sensor_frame
@@ -133,10 +133,9 @@ def split(cluster: Cluster, surf: Surface, tc: TaskConstraints) -> list[Cluster]
 
 
 def feedback_viewpoints(surf: Surface, evaluation: Evaluation, existing: list[Viewpoint], k: int,
-                        tc: TaskConstraints, sensor: SensorConfig, material: PhongMaterial, *,
-                        sigma_target_mm: float = 0.1, max_shots: int = 16,
-                        max_new: int = 12, reach_test=None, require_reach: bool = False,
-                        witnesses=(), measurable_mask=None) -> list[Viewpoint]:
+                        ctx: PlanContext, *, sigma_target_mm: float = 0.1, max_shots: int = 16,
+                        max_new: int = 12, witnesses=(),
+                        measurable_mask=None) -> list[Viewpoint]:
     """g_k (Eqn 2.10): new viewpoints V_k from Λ's defect maps.
 
     Parameters
@@ -148,18 +147,15 @@ def feedback_viewpoints(surf: Surface, evaluation: Evaluation, existing: list[Vi
         V so far; no candidate within tolerance of one of these is returned.
     k : int
         The iteration the new viewpoints belong to.
-    tc, sensor, material
-        What the planner knows: task constraints, instrument, nominal material.
+    ctx : PlanContext
+        What the planner knows (task constraints, instrument, nominal material) and the
+        arm's reach test: the best candidate the arm holds wins; with ``require_reach``, a
+        cluster whose candidates the arm holds none of gets no view, otherwise the best
+        candidate all the same.
     sigma_target_mm, max_shots : float, int
         Accuracy target and the cap on shots per viewpoint.
     max_new : int
         At most this many new viewpoints, the clusters with most area first.
-    reach_test : callable, optional
-        ``reach_test(viewpoint) -> Viewpoint | None``, the arm's hold of a view
-        (:class:`~core.planning.reachable.ReachTest`): the best candidate the arm reaches wins.
-    require_reach : bool
-        A cluster whose candidates the arm reaches none of gets no view (``loop.require_reach``);
-        otherwise the best candidate all the same.
     witnesses : list of Viewpoint
         Views that made the measurable surface what it is (the loop's candidates the arm
         holds): each cluster's candidates include those aimed at its region, so a hole the
@@ -173,7 +169,7 @@ def feedback_viewpoints(surf: Surface, evaluation: Evaluation, existing: list[Vi
     list of Viewpoint
         With ``k`` and ``cause`` set and ids following the existing ones.
     """
-    spacing = surf.spacing_mm
+    tc, spacing = ctx.tc, surf.spacing_mm
     eps = 4.0 * spacing
     groups = []
     for cause in ("shadow", "reflection", "uncovered", "inaccuracy"):
@@ -185,7 +181,7 @@ def feedback_viewpoints(surf: Surface, evaluation: Evaluation, existing: list[Vi
                        for part in split(c, surf, tc)]
     groups.sort(key=lambda c: -float(surf.weight[c.samples].sum()))
     near, far = tc.focus_limits_mm
-    lobe = lobe_half_angle_deg(material, sensor)
+    lobe = lobe_half_angle_deg(ctx.material, ctx.sensor)
     wanted = surf.expected if measurable_mask is None else measurable_mask & surf.expected
     holes = wanted & ~evaluation.covered  # what a view measuring anew fills
     inaccurate = evaluation.inaccurate.copy()
@@ -217,7 +213,7 @@ def feedback_viewpoints(surf: Surface, evaluation: Evaluation, existing: list[Vi
         candidates = fresh
         if cluster.cause == "reflection":
             clear = [c for c in candidates if np.median(mirror_angle_deg(
-                surf, cluster.samples, c, tc, sensor)) > lobe]
+                surf, cluster.samples, c, tc, ctx.sensor)) > lobe]
             candidates = clear or candidates
         if not candidates:
             continue
@@ -228,15 +224,15 @@ def feedback_viewpoints(surf: Surface, evaluation: Evaluation, existing: list[Vi
         if not len(region):
             continue
         weight = surf.weight[region]
-        gains = measurable_many(surf, candidates, tc, sensor, material, region) @ weight
+        gains = measurable_many(surf, candidates, ctx, region) @ weight
 
         def gain(view, region=region, weight=weight):
-            return float(measurable(surf, view, tc, sensor, material, region) @ weight)
+            return float(measurable(surf, view, ctx, region) @ weight)
 
-        best = pick(list(zip(gains, candidates)), reach_test, gain, require_reach)
+        best = ctx.pick(list(zip(gains, candidates)), gain)
         if best is not None and not repeats(best, existing + new):
             new.append(dataclasses.replace(best, id=len(existing) + len(new)))
-            seen = region[measurable(surf, best, tc, sensor, material, region)]
+            seen = region[measurable(surf, best, ctx, region)]
             holes[seen] = False  # filled by this view: no longer counted for the next cluster
             inaccurate[seen] = False
     return new

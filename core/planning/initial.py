@@ -18,11 +18,12 @@ from core.constraints import TaskConstraints
 from core.errors import InputError
 from core.part import Part
 from core.planning.cone import cone_measurable
+from core.planning.context import PlanContext
 from core.planning.coverage import Surface, measurable_many
 from core.planning.patches import direction_groups
 from core.planning.reachable import pick
 from core.planning.residual import residual_viewpoints
-from core.settings import setting
+from core.settings import need, setting
 from core.viewpoint import Viewpoint, sensor_frame
 
 MIN_PIXELS_ACROSS = 32
@@ -47,16 +48,14 @@ class PlanSettings:
         3.0, "mm", "spacing of the surface samples that predict coverage")
 
     def __post_init__(self):
-        if not (0 < self.patch_angle_deg < 90):
-            raise InputError("plan.patch_angle_deg must lie between 0 and 90 degrees")
-        if not (0 <= self.overlap <= 0.9):
-            raise InputError(f"plan.overlap must lie between 0 and 0.9 (got {self.overlap!r})")
-        if not math.isfinite(self.front_azimuth_deg):
-            raise InputError("plan.front_azimuth_deg must be a finite angle")
-        if not (isinstance(self.max_viewpoints, int) and self.max_viewpoints >= 1):
-            raise InputError("plan.max_viewpoints must be a whole number of at least 1")
-        if not (self.coverage_spacing_mm > 0):
-            raise InputError("plan.coverage_spacing_mm must be positive")
+        need(0 < self.patch_angle_deg < 90,
+             "plan.patch_angle_deg must lie between 0 and 90 degrees")
+        need(0 <= self.overlap <= 0.9,
+             f"plan.overlap must lie between 0 and 0.9 (got {self.overlap!r})")
+        need(math.isfinite(self.front_azimuth_deg), "plan.front_azimuth_deg must be a finite angle")
+        need(isinstance(self.max_viewpoints, int) and self.max_viewpoints >= 1,
+             "plan.max_viewpoints must be a whole number of at least 1")
+        need(self.coverage_spacing_mm > 0, "plan.coverage_spacing_mm must be positive")
         if self.fixture not in ("bottom", "none"):
             try:
                 float(self.fixture)
@@ -200,8 +199,7 @@ def alternatives(view: Viewpoint, tc: TaskConstraints, fixture_z: float | None =
     return [v for v in out if fixture_z is None or v.position[2] >= fixture_z]
 
 
-def best_view(view: Viewpoint, tile: Tile, surf: Surface, tc: TaskConstraints, sensor=None,
-              material=None, reach_test=None, require_reach: bool = False) -> Viewpoint | None:
+def best_view(view: Viewpoint, tile: Tile, surf: Surface, ctx: PlanContext) -> Viewpoint | None:
     """The tile's straight view, or a tilted one when that one is blocked or out of reach.
 
     A straight view predicted to measure under half of the tile's samples (a pocket's inner
@@ -209,19 +207,13 @@ def best_view(view: Viewpoint, tile: Tile, surf: Surface, tc: TaskConstraints, s
     views tilted by TILTS_DEG about the tile's right and front axes around the same target;
     where the arm holds none of those, the projector's other side and the ends of the focus
     range are tried too (:func:`alternatives`). The arm may hold a view rolled about its axis
-    (:func:`core.planning.reachable.pick`). Without ``require_reach`` an unreachable view is
-    kept when no reachable one sees the tile (a sensor-only study). None if no view sees it.
-
-    Parameters
-    ----------
-    reach_test : callable, optional
-        ``reach_test(viewpoint) -> Viewpoint | None``, the arm's hold of a view
-        (:class:`~core.planning.reachable.ReachTest`); None treats all as reachable.
-    require_reach : bool
-        Drop the tile's view when the arm reaches none (``loop.require_reach``).
+    (:func:`core.planning.reachable.pick`). Without ``ctx.require_reach`` an unreachable view
+    is kept when no reachable one sees the tile (a sensor-only study). None if no view sees it.
     """
+    reach_test = ctx.reach_test
+
     def shares(views):  # one ray batch for all of them
-        return measurable_many(surf, views, tc, sensor, material, tile.samples).mean(axis=1)
+        return measurable_many(surf, views, ctx, tile.samples).mean(axis=1)
 
     def share(v):
         return float(shares([v])[0])
@@ -231,13 +223,13 @@ def best_view(view: Viewpoint, tile: Tile, surf: Surface, tc: TaskConstraints, s
         return view
     options = [view] + tilted(view, (tile.right, tile.front), fixture_z=surf.fixture_z)
     scored = list(zip(shares(options), options))
-    chosen = pick(scored, reach_test, share, require=True)
+    chosen = ctx.pick(scored, share, require=True)
     if chosen is None and reach_test is not None:
         best_few = [v for _, v in sorted(scored, key=lambda c: -c[0])[:4]]
-        more = [a for v in [view] + best_few for a in alternatives(v, tc, surf.fixture_z)]
-        chosen = pick(scored + list(zip(shares(more), more)), reach_test, share, require=True)
-    if chosen is None and not require_reach:
-        chosen = pick(scored, None)
+        more = [a for v in [view] + best_few for a in alternatives(v, ctx.tc, surf.fixture_z)]
+        chosen = ctx.pick(scored + list(zip(shares(more), more)), share, require=True)
+    if chosen is None and not ctx.require_reach:
+        chosen = pick(scored)  # the best, held or not
     return chosen
 
 
@@ -312,9 +304,8 @@ def view_tile(view: Viewpoint, surf: Surface, samples, patch: int) -> Tile:
                 upper=coords.max(axis=0))
 
 
-def initial_viewpoints(surf: Surface, tc: TaskConstraints, settings: PlanSettings | None = None,
-                       sensor=None, material=None, reach_test=None,
-                       require_reach: bool = False) -> tuple[list[Viewpoint], list[Tile]]:
+def initial_viewpoints(surf: Surface, ctx: PlanContext, settings: PlanSettings | None = None
+                       ) -> tuple[list[Viewpoint], list[Tile]]:
     """f0 (Eqn 2.9): the initial viewpoint set V0 of the bounding-box method (Fig 4).
 
     The area samples of M are grouped by normal direction into patches (one per direction
@@ -335,16 +326,11 @@ def initial_viewpoints(surf: Surface, tc: TaskConstraints, settings: PlanSetting
     surf : Surface
         M placed in the robot cell, with its area samples and fixture plane
         (:func:`core.planning.coverage.surface`).
-    tc : TaskConstraints
+    ctx : PlanContext
+        TC, the sensor, the nominal material the planner is told, and the arm's reach test
+        (so f0 plans views the arm holds; with ``require_reach``, a tile whose views the arm
+        holds none of is left out).
     settings : PlanSettings, optional
-    sensor : SensorConfig, optional
-    material : PhongMaterial, optional
-        The nominal material the planner is told.
-    reach_test : callable, optional
-        ``reach_test(viewpoint) -> Viewpoint | None``: the arm's hold of a view
-        (:class:`~core.planning.reachable.ReachTest`), so f0 plans views the arm reaches.
-    require_reach : bool
-        Leave out a tile whose views the arm reaches none of (``loop.require_reach``).
 
     Returns
     -------
@@ -360,7 +346,7 @@ def initial_viewpoints(surf: Surface, tc: TaskConstraints, settings: PlanSetting
     InputError
         A field of view far too large for the part, or one needing over the viewpoint cap.
     """
-    settings = settings or PlanSettings()
+    settings, tc = settings or PlanSettings(), ctx.tc
     check_scale(surf.mesh, tc, settings)
     weights = np.where(surf.expected, surf.weight, 0.0)
     total = float(weights.sum())
@@ -373,17 +359,16 @@ def initial_viewpoints(surf: Surface, tc: TaskConstraints, settings: PlanSetting
         view = tile_viewpoint(tile, tc, id=len(viewpoints), k=0, cause="initial")
         if surf.fixture_z is not None and view.position[2] < surf.fixture_z:
             continue  # the table is in the way: no viewpoint from below it
-        view = best_view(view, tile, surf, tc, sensor, material, reach_test, require_reach)
+        view = best_view(view, tile, surf, ctx)
         if view is not None:
             viewpoints.append(view)
             kept.append(tile)
-    matrix = measurable_many(surf, viewpoints, tc, sensor, material)
+    matrix = measurable_many(surf, viewpoints, ctx)
     # what the tiles leave, where some view of the candidate space sees it
     residual = surf.expected & ~matrix.any(axis=0)
-    residual[residual] = cone_measurable(surf, np.flatnonzero(residual), tc, sensor, material)
+    residual[residual] = cone_measurable(surf, np.flatnonzero(residual), ctx)
     index = np.flatnonzero(residual)
-    more, seen = residual_viewpoints(surf, index, tc, sensor, material, reach_test,
-                                     require_reach, RESIDUAL_SHARE,
+    more, seen = residual_viewpoints(surf, index, ctx, RESIDUAL_SHARE,
                                      settings.max_viewpoints - len(viewpoints))
     patches = len({t.patch for t in kept})
     for i, (view, row) in enumerate(zip(more, seen)):

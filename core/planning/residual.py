@@ -16,9 +16,9 @@ oblique for their patch) is covered by one greedy weighted set cover over views 
    anchor, one sample per cell of THIN sample spacings standing for its cell, one ray batch
    per anchor.
 3. **Cover.** Greedy on the sparse candidates x samples matrix: the candidate that adds most
-   residual area, the first of the best few that the arm holds (:func:`pick`), re-predicted
-   on the whole residual as held; until what is left is under ``stop_share`` of the expected
-   area, or no candidate adds that much.
+   residual area, the first of the best few that the arm holds (:meth:`PlanContext.pick`),
+   re-predicted on the whole residual as held; until what is left is under ``stop_share`` of
+   the expected area, or no candidate adds that much.
 
 Fixed directions and fixed cubes, not the triangles: the same part tessellated finer gets the
 same candidates, and the count of views grows with the residual area and its directions.
@@ -34,9 +34,9 @@ import scipy.spatial
 
 from core.constraints import TaskConstraints
 from core.planning.cone import ROLLS_DEG, ups
+from core.planning.context import PlanContext
 from core.planning.coverage import Surface, measurable, measurable_many
 from core.planning.patches import _fibonacci
-from core.planning.reachable import pick
 from core.viewpoint import Viewpoint
 
 SPHERE_STEP_DEG = 15.0  # spacing of the candidate directions
@@ -136,8 +136,7 @@ def thinned(points, cell_mm: float) -> tuple[np.ndarray, np.ndarray]:
     return rank[cell.ravel()], first[order]
 
 
-def candidate_matrix(surf: Surface, index, tc: TaskConstraints, sensor=None, material=None,
-                     min_area_mm2: float = 0.0):
+def candidate_matrix(surf: Surface, index, ctx: PlanContext, min_area_mm2: float = 0.0):
     """The candidates aimed at the anchors of samples ``index`` (m,) int and what each is
     predicted to measure of them, judged on one sample per cell of THIN x the samples'
     spacing (each standing for its cell). Anchors whose bins hold under ``min_area_mm2``
@@ -154,7 +153,7 @@ def candidate_matrix(surf: Surface, index, tc: TaskConstraints, sensor=None, mat
     cell : (m,) int
         The cell (column of ``matrix``) of each of ``index``.
     """
-    points = surf.points[index]
+    tc, points = ctx.tc, surf.points[index]
     chosen, normals, area = anchors(points, surf.normals[index], surf.weight[index],
                                     CUBE_SHARE * min(tc.fov_mm))
     big = area >= min_area_mm2
@@ -166,8 +165,7 @@ def candidate_matrix(surf: Surface, index, tc: TaskConstraints, sensor=None, mat
     for a, normal in zip(chosen, normals):  # one ray batch per anchor
         aimed = aimed_views(points[a], normal, tc, surf.fixture_z, k=0, cause="initial")
         near = np.asarray(tree.query_ball_point(points[a], reach), int)
-        row, column = np.nonzero(measurable_many(surf, aimed, tc, sensor, material,
-                                                 index[first[near]]))
+        row, column = np.nonzero(measurable_many(surf, aimed, ctx, index[first[near]]))
         rows.append(row + len(views))
         columns.append(near[column])
         views += aimed
@@ -177,20 +175,17 @@ def candidate_matrix(surf: Surface, index, tc: TaskConstraints, sensor=None, mat
     return views, matrix, cell
 
 
-def residual_viewpoints(surf: Surface, index, tc: TaskConstraints, sensor=None, material=None,
-                        reach_test=None, require_reach: bool = False, stop_share: float = 0.01,
+def residual_viewpoints(surf: Surface, index, ctx: PlanContext, stop_share: float = 0.01,
                         limit: int = 400) -> tuple[list[Viewpoint], np.ndarray]:
     """Greedy weighted set cover of the residual samples ``index`` (m,) int by views aimed at
     them (the module's steps 1-3).
 
     Parameters
     ----------
-    reach_test : callable, optional
-        ``reach_test(view) -> Viewpoint | None`` (:class:`~core.planning.reachable.ReachTest`);
-        None treats every view as held.
-    require_reach : bool
-        Without it, a view the arm holds none of the best few of is taken unheld (a
-        sensor-only study).
+    ctx : PlanContext
+        What the views are predicted with, and the arm's reach test; without
+        ``ctx.require_reach``, a view the arm holds none of the best few of is taken unheld
+        (a sensor-only study).
     stop_share : float
         Stop when the residual left, or the best candidate's gain, is under this share of
         the expected area.
@@ -209,13 +204,12 @@ def residual_viewpoints(surf: Surface, index, tc: TaskConstraints, sensor=None, 
     left = np.where(surf.expected[index], surf.weight[index], 0.0)
     if not len(index) or left.sum() < stop_share * total:
         return [], np.zeros((0, len(surf.points)), bool)
-    views, matrix, cell = candidate_matrix(surf, index, tc, sensor, material,
-                                           ANCHOR_SHARE * stop_share * total)
+    views, matrix, cell = candidate_matrix(surf, index, ctx, ANCHOR_SHARE * stop_share * total)
     alive = np.ones(len(views), bool)
     chosen, rows = [], []
 
     def seen(view):
-        return measurable(surf, view, tc, sensor, material, index)
+        return measurable(surf, view, ctx, index)
 
     while left.sum() >= stop_share * total and len(chosen) < limit and alive.any():
         gains = np.where(alive, matrix @ np.bincount(cell, left, matrix.shape[1]), -1.0)
@@ -223,12 +217,11 @@ def residual_viewpoints(surf: Surface, index, tc: TaskConstraints, sensor=None, 
         best = best[gains[best] >= stop_share * total]
         if not len(best):
             break
-        held = pick([(gains[i], views[i]) for i in best], reach_test,
-                    lambda v: float(seen(v) @ left), require=require_reach)
+        held = ctx.pick([(gains[i], views[i]) for i in best], lambda v: float(seen(v) @ left))
         if held is None:  # the arm holds none of these: the next best few
             alive[best] = False
             continue
-        whole = measurable(surf, held, tc, sensor, material)
+        whole = measurable(surf, held, ctx)
         row = whole[index]
         # the held view is one of these, maybe rolled: its direction is done with
         same = [np.allclose(views[i].position, held.position) for i in best]

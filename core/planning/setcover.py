@@ -14,6 +14,7 @@ import math
 import numpy as np
 
 from core.constraints import TaskConstraints
+from core.planning.context import PlanContext
 from core.planning.coverage import Surface, measurable_many
 from core.planning.initial import rotate
 from core.viewpoint import Viewpoint, looking_at
@@ -86,13 +87,12 @@ def greedy_cover(matrix: np.ndarray, weights: np.ndarray, target: float | None =
     return chosen
 
 
-def set_cover_viewpoints(surf: Surface, tc: TaskConstraints, sensor=None, material=None,
-                         target: float | None = None, count: int = 300, seed: int = 0,
-                         reach_test=None):
+def set_cover_viewpoints(surf: Surface, ctx: PlanContext, target: float | None = None,
+                         count: int = 300, seed: int = 0):
     """The baseline plan: greedy set cover of the candidates' predicted coverage.
 
-    ``reach_test`` (a :class:`~core.planning.reachable.ReachTest`), if given, keeps only the
-    candidates the arm holds, as it holds them: the baseline of a plan that requires reach.
+    ``ctx.reach_test``, if set, keeps only the candidates the arm holds, as it holds them:
+    the baseline of a plan that requires reach.
 
     Returns
     -------
@@ -100,11 +100,11 @@ def set_cover_viewpoints(surf: Surface, tc: TaskConstraints, sensor=None, materi
     fraction : float
         Predicted coverage of the expected area (0..1).
     """
-    views = candidates(surf, tc, count, seed=seed, raise_deg=())  # the literature's own set
-    if reach_test is not None:
-        views = [h for h in map(reach_test, views) if h is not None]
+    views = candidates(surf, ctx.tc, count, seed=seed, raise_deg=())  # the literature's own set
+    if ctx.reach_test is not None:
+        views = [h for h in map(ctx.reach_test, views) if h is not None]
     weights = np.where(surf.expected, surf.weight, 0.0)
-    matrix = measurable_many(surf, views, tc, sensor, material)
+    matrix = measurable_many(surf, views, ctx)
     chosen = greedy_cover(matrix, weights, target)
     covered = matrix[chosen].any(axis=0) if chosen else np.zeros(len(weights), bool)
     return [views[i] for i in chosen], float(weights[covered].sum() / weights.sum())

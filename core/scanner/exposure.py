@@ -6,6 +6,7 @@ shows. Exposure runs in PIECES fixed pieces, so a seed gives one scan on any mac
 from __future__ import annotations
 
 import functools
+import typing
 
 import numpy as np
 
@@ -16,6 +17,45 @@ from core.sensor import SensorConfig
 
 
 PIECES = 4  # exposure runs in this many pieces (fixed, so a seed gives one scan everywhere)
+
+
+class Pattern(typing.NamedTuple):
+    """The clean fringe frames of each pixel: offset a (n,) DN, the projector's full white W
+    (n,) DN (zero for a linear projector), amplitude b (L, n) DN and projected phase φ (L, n)
+    rad per level, the projector's response ``gamma`` (:func:`core.sensor.fringe_level`)
+    and the phase steps δ (N,) rad."""
+
+    offset: np.ndarray
+    white: np.ndarray
+    amplitude: np.ndarray
+    phases: np.ndarray
+    gamma: float
+    deltas: np.ndarray
+
+
+class Reading(typing.NamedTuple):
+    """The camera's reading of a frame: full scale (DN), read noise variance (DN²), gain
+    (DN per electron) and rounding variance (DN²) (:func:`core.sensor.camera_noise`)."""
+
+    full_dn: float
+    read_variance: float
+    gain: float
+    rounding: float
+
+
+class Sums(typing.NamedTuple):
+    """The fringe sums the exposure kernels write per pixel (float32): the sum of every
+    level's frames (n,), frames at full scale (n,), and per level Σ I·sin δ and Σ I·cos δ
+    (L, n)."""
+
+    level: np.ndarray
+    saturated: np.ndarray
+    sin: np.ndarray
+    cos: np.ndarray
+
+
+def _reading(sensor: SensorConfig) -> Reading:
+    return Reading(float(sensor.full_scale_dn), *map(float, instrument.camera_noise(sensor)))
 
 
 @jit
@@ -158,12 +198,9 @@ def _frames(offset, amplitude, phases, sensor: SensorConfig, shots, rng, index=N
     gamma : float
         The projector's response (:func:`core.sensor.fringe_level`).
     """
-    offset, amplitude, phases, index, out = _sums_args(offset, amplitude, phases, index, out)
-    white = _white(white, offset, gamma)
-    read_variance, gain, _ = instrument.camera_noise(sensor)
-    _frames_kernel(index, offset, amplitude, phases, fringe.shifts(sensor.phase_steps), shots,
-                   rng, sensor.full_scale_dn, read_variance, gain, white, gamma, out["level"],
-                   out["saturated"], out["sin"], out["cos"])
+    pattern, index, out, sums = _sums_args(offset, amplitude, phases, index, out, white, gamma,
+                                           sensor)
+    _frames_kernel(index, pattern, shots, rng, _reading(sensor), sums)
     return out
 
 
@@ -176,21 +213,28 @@ def _white(white, offset, gamma) -> np.ndarray:
     return np.ascontiguousarray(white, np.float32)
 
 
-def _sums_args(offset, amplitude, phases, index, out):
+def _sums_args(offset, amplitude, phases, index, out, white, gamma, sensor: SensorConfig):
+    """The kernels' :class:`Pattern`, the pixels ``index`` (m,) int64 (default all), the
+    sums ``out`` (from :func:`_new_sums` if None) and its arrays as :class:`Sums`."""
     offset = np.ascontiguousarray(offset, np.float32)
     amplitude = np.ascontiguousarray(amplitude, np.float32).reshape(-1, len(offset))
     phases = np.ascontiguousarray(phases, np.float32).reshape(-1, len(offset))
     index = np.arange(len(offset)) if index is None else np.asarray(index, np.int64)
-    return offset, amplitude, phases, index, out or _new_sums(len(offset), len(amplitude))
+    pattern = Pattern(offset, _white(white, offset, gamma), amplitude, phases, float(gamma),
+                      fringe.shifts(sensor.phase_steps))
+    out = out or _new_sums(len(offset), len(amplitude))
+    return pattern, index, out, Sums(*(out[key] for key in Sums._fields))
 
 
 @jit
-def _frames_kernel(index, offset, amplitude, phases, deltas, shots, rng, full_dn, read_variance,
-                   gain, white, gamma, level_sum, saturated, sin_sums, cos_sums):
-    """For pixels ``index``: I = a + b·cos(φ + δ) per shot, level and step (through the
-    projector's response, :func:`core.sensor.fringe_level`), read by
-    :func:`_camera_dn` with noise drawn from ``rng``, summed into ``level_sum``, ``saturated``
-    (frames at full scale), ``sin_sums`` and ``cos_sums`` (L, n) (Σ I·sin δ, Σ I·cos δ)."""
+def _frames_kernel(index, pattern, shots, rng, reading, out):
+    """For pixels ``index``: I = a + b·cos(φ + δ) per shot, level and step of ``pattern``
+    (through the projector's response, :func:`core.sensor.fringe_level`), read by
+    :func:`_camera_dn` with noise drawn from ``rng``, summed into the :class:`Sums` ``out``:
+    the level sum, frames at full scale, and per level Σ I·sin δ and Σ I·cos δ."""
+    offset, white, amplitude, phases = pattern.offset, pattern.white, pattern.amplitude, \
+        pattern.phases
+    deltas, gamma, full_dn = pattern.deltas, pattern.gamma, reading.full_dn
     levels, steps = len(amplitude), len(deltas)
     for j in range(len(index)):
         i = index[j]
@@ -203,14 +247,14 @@ def _frames_kernel(index, offset, amplitude, phases, deltas, shots, rng, full_dn
                     clean = instrument.fringe_level(
                         offset[i], white[i], b, c * np.cos(deltas[k]) - s * np.sin(deltas[k]),
                         gamma)
-                    image = _camera_dn(clean, rng.standard_normal(), full_dn, read_variance,
-                                       gain)
+                    image = _camera_dn(clean, rng.standard_normal(), full_dn,
+                                       reading.read_variance, reading.gain)
                     full += image >= full_dn
                     total += image
                     sin_sum += image * np.sin(deltas[k])
                     cos_sum += image * np.cos(deltas[k])
-            sin_sums[level, i], cos_sums[level, i] = sin_sum, cos_sum
-        level_sum[i], saturated[i] = total, full
+            out.sin[level, i], out.cos[level, i] = sin_sum, cos_sum
+        out.level[i], out.saturated[i] = total, full
 
 
 def _sums(offset, amplitude, phases, sensor: SensorConfig, shots, rng, index=None,
@@ -224,33 +268,35 @@ def _sums(offset, amplitude, phases, sensor: SensorConfig, shots, rng, index=Non
     cosines: their means and variances are then summed frame by frame
     (:func:`_sums_gamma_kernel`).
     """
-    offset, amplitude, phases, index, out = _sums_args(offset, amplitude, phases, index, out)
-    deltas = fringe.shifts(sensor.phase_steps)
+    pattern, index, out, sums = _sums_args(offset, amplitude, phases, index, out, white, gamma,
+                                           sensor)
+    deltas, reading = pattern.deltas, _reading(sensor)
     if gamma != 1.0:
-        _sums_gamma_kernel(index, offset, _white(white, offset, gamma), amplitude, phases,
-                           deltas, gamma, shots, rng, np.array(instrument.camera_noise(sensor)),
-                           out["level"], out["sin"], out["cos"])
+        _sums_gamma_kernel(index, pattern, shots, rng, reading, sums)
         return out
     # σ²(I) is affine in I, so each variance is that at the offset plus g·b times a
     # trigonometric sum over the steps: Σ w(δ)·cos(φ + δ) = cos φ·Σ w cos δ − sin φ·Σ w sin δ
     weights = np.array([np.sin(deltas) ** 2, np.cos(deltas) ** 2, np.sin(deltas) * np.cos(deltas)])
     trig = np.column_stack([weights.sum(axis=1), weights @ np.cos(deltas),
                             weights @ np.sin(deltas)])  # rows ss, cc, sc
-    _sums_kernel(index, offset, amplitude, phases, trig, sensor.phase_steps, shots, rng,
-                 np.array(instrument.camera_noise(sensor)), out["level"], out["sin"], out["cos"])
+    _sums_kernel(index, pattern, trig, shots, rng, reading, sums)
     return out
 
 
 @jit
-def _sums_kernel(index, offset, amplitude, phases, trig, steps, shots, rng, noise, level_sum,
-                 sin_sums, cos_sums):
+def _sums_kernel(index, pattern, trig, shots, rng, reading, out):
     """For pixels ``index``: the level sum and, per level, the correlated Gaussian pair
-    (Σ I·sin δ, Σ I·cos δ) of :func:`_sums`, from standard normals drawn from ``rng``."""
-    levels, n, m = len(amplitude), steps, shots
-    gain = m * noise[1]  # M shots of σ²(I) = read² + g·I + 1/12
+    (Σ I·sin δ, Σ I·cos δ) of :func:`_sums` for a linear projector, from standard normals
+    drawn from ``rng``, into the :class:`Sums` ``out``; ``trig`` (3, 3) holds the step
+    weights' sums (rows ss, cc, sc)."""
+    offset, amplitude, phases = pattern.offset, pattern.amplitude, pattern.phases
+    level_sum, sin_sums, cos_sums = out.level, out.sin, out.cos
+    levels, n, m = len(amplitude), len(pattern.deltas), shots
+    gain = m * reading.gain  # M shots of σ²(I) = read² + g·I + 1/12
     for j in range(len(index)):
         i = index[j]
-        base = m * instrument.noise_sigma_dn(offset[i], noise[0], noise[1], noise[2]) ** 2
+        base = m * instrument.noise_sigma_dn(offset[i], reading.read_variance, reading.gain,
+                                             reading.rounding) ** 2
         level_sum[i] = (levels * n * m * offset[i]
                         + np.sqrt(levels * n * base) * rng.standard_normal())
         for level in range(levels):
@@ -266,12 +312,16 @@ def _sums_kernel(index, offset, amplitude, phases, trig, steps, shots, rng, nois
 
 
 @jit
-def _sums_gamma_kernel(index, offset, white, amplitude, phases, deltas, gamma, shots, rng, noise,
-                       level_sum, sin_sums, cos_sums):
+def _sums_gamma_kernel(index, pattern, shots, rng, reading, out):
     """:func:`_sums_kernel` for frames through a non-linear projector: per pixel and level
     the means M·Σ I_k·sin δ_k, M·Σ I_k·cos δ_k of the clean frames I_k
     (:func:`core.sensor.fringe_level`), their variances M·Σ σ²(I_k)·sin² δ_k, ... and
     covariance, drawn as a correlated Gaussian pair (standard normals in the same order)."""
+    offset, white, amplitude, phases = pattern.offset, pattern.white, pattern.amplitude, \
+        pattern.phases
+    deltas, gamma, level_sum, sin_sums, cos_sums = pattern.deltas, pattern.gamma, out.level, \
+        out.sin, out.cos
+    noise = (reading.read_variance, reading.gain, reading.rounding)
     levels, n, m = len(amplitude), len(deltas), shots
     clean = np.empty((levels, n))  # one pixel's clean frames
     for j in range(len(index)):

@@ -86,6 +86,27 @@ class Judgement(typing.NamedTuple):
     background_dn: float
 
 
+class DepthView(typing.NamedTuple):
+    """What the depth map's normals are judged with: the camera's pixel rays (h * w, 3), its
+    focal lengths fx, fy (px), the projector's centre in the camera frame (3,) mm, the
+    cosines of θ2 and θ1 (2,) and the base-from-sensor rotation (3, 3)."""
+
+    rays: np.ndarray
+    fx: float
+    fy: float
+    proj_centre: np.ndarray
+    cosines: np.ndarray
+    rotation: np.ndarray
+
+
+class DepthNormals(typing.NamedTuple):
+    """Per measured pixel (m,): the depth map's unit normal (m, 3) in the base frame (NaN
+    where undefined), and whether it is beyond θ2 of the camera or θ1 of the projector."""
+
+    normals: np.ndarray
+    grazing: np.ndarray
+
+
 class Decoded(typing.NamedTuple):
     """The processor's output per hit pixel (n,), written in place: cause code (uint8),
     points (n, 3) mm, depth along the camera axis (mm), σ along the ray (mm), the finest
@@ -309,23 +330,23 @@ def _grazing(depth, pixels, shape, cam, proj, tc: TaskConstraints, rotation,
     # z is 0 where not measured; only measured pixels get a depth, the rest NaN
     smooth = np.full((h, w), np.nan, np.float32)
     np.divide(cv2.blur(z, (5, 5)), cv2.blur(mask, (5, 5)), out=smooth, where=mask > 0)
-    normals, grazing = np.empty((len(pixels), 3)), np.empty(len(pixels), np.bool_)
-    in_ranges(_depth_normals, len(pixels), pixels, smooth, stride,
-              _sensor_rays(tc) if rays is None else rays,
-              float(cam.fx), float(cam.fy), proj.centre.astype(float),
-              np.cos(np.radians([tc.theta2_deg, tc.theta1_deg])), np.ascontiguousarray(rotation),
-              normals, grazing)
-    return normals, grazing
+    view = DepthView(_sensor_rays(tc) if rays is None else rays, float(cam.fx), float(cam.fy),
+                     proj.centre.astype(float), np.cos(np.radians([tc.theta2_deg, tc.theta1_deg])),
+                     np.ascontiguousarray(rotation))
+    out = DepthNormals(np.empty((len(pixels), 3)), np.empty(len(pixels), np.bool_))
+    in_ranges(_depth_normals, len(pixels), pixels, smooth, stride, view, out)
+    return out.normals, out.grazing
 
 
 @jit
-def _depth_normals(start, stop, pixels, smooth, stride, rays, fx, fy, proj_centre, cosines,
-                   rotation, normals, grazing):
+def _depth_normals(start, stop, pixels, smooth, stride, view, out):
     """Per measured pixel: the normal of the smoothed depth map ``smooth`` (h, w) (mm, NaN
-    where not measured) from its slopes (:func:`_one_sided`) and the pinhole tangents, turned
-    toward the camera; grazing where it is beyond θ2 of the camera or θ1 of the projector
-    (``cosines`` = cos θ2, cos θ1). The normal is kept turned into the base frame by
-    ``rotation``."""
+    where not measured) from its slopes (:func:`_one_sided`) and the pinhole tangents of
+    ``view`` (:class:`DepthView`), turned toward the camera; grazing where it is beyond θ2
+    of the camera or θ1 of the projector. The normal is kept turned into the base frame by
+    the view's rotation; both go to ``out`` (:class:`DepthNormals`)."""
+    rays, fx, fy, proj_centre = view.rays, view.fx, view.fy, view.proj_centre
+    cosines, rotation, normals, grazing = view.cosines, view.rotation, out.normals, out.grazing
     h, w = smooth.shape
     for j in range(start, stop):
         r, c = divmod(pixels[j], w)
