@@ -222,11 +222,13 @@ def _search_placement(part, world, values: dict, out: Path, quiet: bool, top: in
 
     def progress(done, total):
         if not quiet:
-            print(f"\r  {done}/{total} placements tried", end="", file=sys.stderr, flush=True)
+            _OPEN_LINE[0] = True
+            sys.stderr.write(f"\r  {done}/{total} placements tried")
+            sys.stderr.flush()
 
     ranked = auto_place(part, values, progress)
     if not quiet:
-        print(file=sys.stderr)
+        _say("")
     print(f"{'rank':>4}  {'pose':>4}  {'p':>6}  {'turn°':>6}  {'offset mm':>16}  "
           f"{'reachable views':>15}  predicted reachable coverage")
     for n, s in enumerate(ranked[:top]):
@@ -255,9 +257,20 @@ def _place(args) -> None:
                       args.quiet, args.top)
 
 
+_OPEN_LINE = [False]  # a progress line without its newline yet (the placements' counter)
+
+
 def _say(text: str) -> None:
-    """One progress line on stderr."""
-    print(text, file=sys.stderr, flush=True)
+    """One progress line on stderr, written in one call: an interrupt (SIGTERM, Ctrl-C)
+    comes between Python's steps, so it never splits a line from its newline."""
+    sys.stderr.write(f"{text}\n")
+    sys.stderr.flush()
+    _OPEN_LINE[0] = False
+
+
+def _error(text: str) -> None:
+    """The one ``error:`` line on stderr, on a line of its own."""
+    _say(("\n" if _OPEN_LINE[0] else "") + f"error: {text}")
 
 
 def _sweep(args) -> None:
@@ -430,7 +443,7 @@ def _experiment(args) -> None:
     for case, figures in result.summary.items():
         print(f"{case}: " + ", ".join(f"{k} {v}" for k, v in figures.items()))
     if not args.quiet:
-        print(f"  -> {out / args.name}.csv, .png, .json", file=sys.stderr)
+        _say(f"  -> {out / args.name}.csv, .png, .json")
 
 
 def _check_out(out: Path) -> None:
@@ -505,17 +518,17 @@ def main(argv=None) -> int:
     try:
         _run(_parser().parse_args(argv))
     except InputError as exc:
-        print(f"error: {exc}", file=sys.stderr)
+        _error(str(exc))
         return 2
     except KeyboardInterrupt:
-        print("error: interrupted; the output folder holds no part of this run (a finished "
-              "run writes its summary file last)", file=sys.stderr)
+        _error("interrupted; the output folder holds no part of this run (a finished run "
+               "writes its summary file last)")
         return 2
     except OSError as exc:
         if exc.filename is None:
             raise
-        print(f"error: {exc.filename}: {exc.strerror or exc}; check the path, its "
-              "permissions and the free disk space", file=sys.stderr)
+        _error(f"{exc.filename}: {exc.strerror or exc}; check the path, its permissions and "
+               "the free disk space")
         return 2
     finally:
         signal.signal(signal.SIGTERM, previous)

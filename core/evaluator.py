@@ -354,6 +354,59 @@ def align(surf: Surface, scan: Scan, scans: list[Scan], radius_mm: float,
                                normals=normals), fit
 
 
+def alignment_twist(alignment, centre) -> np.ndarray:
+    """(6,) float: an :class:`~core.registration.Alignment`'s correction as the small motion
+    (ω, t) about ``centre`` (3,) that :func:`~core.registration.align_jointly` fits: points
+    moved by −(ω × (p − centre) + t); zeros for none."""
+    if alignment is None or alignment.rank == 0:
+        return np.zeros(6)
+    r = alignment.transform
+    spin = 0.5 * np.array([r[2, 1] - r[1, 2], r[0, 2] - r[2, 0], r[1, 0] - r[0, 1]])
+    return -np.r_[spin, np.cross(spin, centre) + r[:3, 3]]
+
+
+def joint_alignment(surf: Surface, scans: list[Scan], alignments: list, cache: dict, *,
+                    prior_mm: float, prior_deg: float):
+    """Λ's scans aligned all at once (:func:`~core.registration.align_jointly`), from each
+    scan's share of the fused surface as Λ keeps it (``cache``, :func:`_totals`).
+
+    :func:`align` fits each scan onto the scans before it, as it arrives: a scan then takes
+    on the error of those it was fitted to in the directions only some surfaces fix (a wall's
+    across the view), and the frame the scans share is the first ones' rather than their
+    mean. The joint fit undoes each sequential correction (its heights moved back by the
+    correction's own J ξ, to first order) and fits every scan's pose error at once, each
+    with the arm's prior. Returns the :class:`~core.registration.JointAlignment` of the
+    scans as Γ measured them, and (n,) float: the σ (mm) along the normal that the pose
+    errors left by the fit give the fused surface at each sample (at a sample no scan has,
+    that of the nearest sample one has: a point mapped there came from the scans near it).
+    """
+    from core.registration import align_jointly
+
+    n = len(surf.points)
+    centre = surf.points.mean(axis=0)
+    jacobian = np.hstack([np.cross(surf.points - centre, surf.normals), surf.normals])
+    weights, heights = np.zeros((len(scans), n)), np.full((len(scans), n), np.nan)
+    for s, (scan, fit) in enumerate(zip(scans, alignments)):  # a scan's samples at a time
+        has, columns = cache[id(scan)][1]
+        weight = columns[ROW["weight"]]
+        kept = weight > 0
+        has, weight = has[kept], weight[kept]
+        weights[s, has] = weight
+        heights[s, has] = (columns[ROW["weighted_height"]][kept] / weight
+                           + jacobian[has] @ alignment_twist(fit, centre))
+    origins = np.array([scan.viewpoint.position for scan in scans]).reshape(-1, 3)
+    joint = align_jointly(surf.points, surf.normals, heights, weights, origins,
+                          prior_mm=prior_mm, prior_deg=prior_deg, centre=centre)
+    total = weights.sum(axis=0)
+    shares = np.divide(weights, total, out=np.zeros_like(weights), where=total > 0)
+    sigma = joint.height_sigma_mm(surf.normals, surf.points, shares)
+    has = total > 0
+    if has.any() and not has.all():
+        _, nearest = scipy.spatial.cKDTree(surf.points[has]).query(surf.points[~has])
+        sigma[~has] = sigma[has][nearest]
+    return joint, sigma
+
+
 def scan_disagreement(fused: Fused, graph) -> np.ndarray:
     """(n,) float: how far the scans that measured a sample disagree beyond their noise, as
     a share of that noise (0 where they agree, or where one scan alone has it).

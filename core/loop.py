@@ -17,7 +17,7 @@ import trimesh
 from core import settings as registry
 from core.error_map import fused_rms_vs_truth
 from core.errors import InputError
-from core.evaluator import align, evaluate
+from core.evaluator import align, evaluate, joint_alignment
 from core.planning.cone import ROLLS_DEG, cone_measurable, cone_views
 from core.planning.context import PlanContext
 from core.planning.coverage import (measurable, measurable_many, measured_by_any, ray_scene,
@@ -30,7 +30,7 @@ from core.planning.residual import THIN, thinned
 from core.robot import Reach
 from core.scanner import build_world_scene, measure
 from core.settings import need, setting
-from core.uncertainty import consensus, pose_sigma_mm
+from core.uncertainty import pose_sigma_mm
 
 ANCHORS = 120  # cones of candidate views the measurable surface is predicted from
 REACH_TRIES = 12  # directions of each cone tried on the arm, best first
@@ -173,7 +173,8 @@ class FeedbackLoop:
         self.calibration = calibration
         self.values = dict(values)  # the settings this plan was made with
         self.seed = seed
-        tc, sensor, material = (registry.build(name, values) for name in ("tc", "sensor", "material"))
+        tc, sensor, material = (registry.build(name, values)
+                                for name in ("tc", "sensor", "material"))
         self.plan = registry.build("plan", values)
         self.settings = registry.build("loop", values)
         world_settings = registry.build("world", values)
@@ -211,6 +212,7 @@ class FeedbackLoop:
         self._elapsed = self._setup_s
         self._graph = sample_graph(self.surf, 2.0 * self.surf.spacing_mm)
         self._fused: dict = {}  # each scan's share of the fused surface, computed once
+        self._joint: dict = {}  # (k, scans) -> the joint fit of those scans (joint_at)
 
     tc = property(lambda self: self.ctx.tc, doc="TaskConstraints the plan is for.")
     sensor = property(lambda self: self.ctx.sensor, doc="SensorConfig the plan is for.")
@@ -229,13 +231,30 @@ class FeedbackLoop:
         return [v for v in self.viewpoints[:len(self.scans)] if v.k <= k]
 
     def cloud_at(self, k: int) -> np.ndarray:
-        """(n, 3) float: Pc as it stood at iteration ``k`` (mm, base frame), in the frame of
-        the scans' mean pose (:meth:`frame_at`)."""
+        """(n, 3) float: Pc as it stood at iteration ``k`` (mm, base frame): with
+        ``loop.align_scans``, each scan at its pose of the joint fit (:meth:`joint_at`)."""
         scans = [s for s in self.scans if s.viewpoint.k <= k]
         if not scans:
             return np.zeros((0, 3))
-        return trimesh.transform_points(np.concatenate([s.points for s in scans]),
-                                        self.frame_at(k))
+        if not self.settings.align_scans:
+            return np.concatenate([s.points for s in scans]).astype(float)
+        joint, _ = self.joint_at(k)
+        return np.concatenate([
+            trimesh.transform_points(scan.points, move @ np.linalg.inv(fit.transform))
+            if fit is not None and fit.rank > 0 else trimesh.transform_points(scan.points, move)
+            for scan, fit, move in zip(scans, self.alignments, joint.transforms)])
+
+    def joint_at(self, k: int):
+        """The scans of iteration ``k`` aligned all at once, computed once
+        (:func:`core.evaluator.joint_alignment`): the JointAlignment of the scans as measured,
+        and (n,) float, the σ (mm) along the normal that the pose errors left give each
+        sample."""
+        count = sum(s.viewpoint.k <= k for s in self.scans)
+        if (k, count) not in self._joint:
+            self._joint[(k, count)] = joint_alignment(
+                self.surf, self.scans[:count], self.alignments[:count], self._fused,
+                prior_mm=self.robot.repeatability_mm, prior_deg=self.robot.repeatability_deg)
+        return self._joint[(k, count)]
 
     def __getstate__(self) -> dict:
         """The loop without its ray scenes (Open3D's do not pickle); see :meth:`__setstate__`."""
@@ -273,21 +292,13 @@ class FeedbackLoop:
         return pose_sigma_mm(self.robot.repeatability_mm, self.robot.repeatability_deg,
                              self.tc.standoff_mm)
 
-    def frame_at(self, k: int) -> np.ndarray:
-        """(4, 4) float: the correction that puts the aligned scans of iteration ``k`` in the
-        frame of their mean pose (:func:`core.uncertainty.consensus`); the identity when the
-        scans are not aligned."""
+    def pose_sigma_at(self, k: int) -> np.ndarray:
+        """(n,) float: the pose error of :meth:`cloud_at` along the normal at each sample
+        (mm): what the joint fit leaves (:meth:`joint_at`) when the scans are aligned, one
+        pose's (:attr:`pose_sigma_mm`) when not."""
         if not self.settings.align_scans:
-            return np.eye(4)
-        fits = [f for f, s in zip(self.alignments, self.scans) if s.viewpoint.k <= k]
-        return consensus([None if f is None or f.rank == 0 else f.transform for f in fits])
-
-    def frame_sigma_at(self, k: int) -> float:
-        """The pose error of :meth:`cloud_at`'s frame along the normal (mm): one pose's over
-        the root of the scans' count when they are aligned, one pose's when not."""
-        n = sum(s.viewpoint.k <= k for s in self.scans)
-        return self.pose_sigma_mm / math.sqrt(max(n, 1)) if self.settings.align_scans \
-            else self.pose_sigma_mm
+            return np.full(len(self.surf.points), self.pose_sigma_mm)
+        return self.joint_at(k)[1]
 
     def sigma_at(self, k: int) -> np.ndarray:
         """(n,) float: the σ of each point of :meth:`cloud_at` ``k`` along the surface normal

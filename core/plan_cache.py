@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import functools
 import hashlib
+import importlib.metadata
 import os
 import pickle
 import sys
@@ -56,11 +57,27 @@ except InputError as exc:  # said by `make run` (main) and on every page
     APP_DEFAULTS, START_ERROR = app_defaults({}), f"{exc}; unset it or give WxH, e.g. 320x256"
 
 
+def library_versions() -> dict[str, str]:
+    """The installed version of every library requirements.txt names ("absent" for one
+    that is not installed): a plan depends on them as much as on our code."""
+    names = [line.split("==")[0].split("[")[0].strip()
+             for line in (ROOT / "requirements.txt").read_text().splitlines()
+             if line.strip() and not line.lstrip().startswith("#")]
+    out = {}
+    for name in names:
+        try:
+            out[name] = importlib.metadata.version(name)
+        except importlib.metadata.PackageNotFoundError:
+            out[name] = "absent"
+    return out
+
+
 @functools.lru_cache(maxsize=1)
 def fingerprint() -> str:
-    """A digest of the code and sample data plans come from (``core/`` and ``sample_parts/``):
-    a plan cached by other code is not read back."""
-    digest = hashlib.sha1()
+    """A digest of what plans come from: the code and sample data (``core/`` and
+    ``sample_parts/``) and the libraries' versions (:func:`library_versions`); a plan
+    cached by other code or other libraries is not read back."""
+    digest = hashlib.sha1(repr(sorted(library_versions().items())).encode())
     for path in sorted([*ROOT.glob("core/**/*.py"), *ROOT.glob("sample_parts/*.*")]):
         digest.update(path.relative_to(ROOT).as_posix().encode())
         digest.update(path.read_bytes())

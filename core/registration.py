@@ -12,6 +12,8 @@ import dataclasses
 
 import numpy as np
 import open3d as o3d
+import scipy.linalg
+import scipy.sparse
 import trimesh
 
 from core.errors import InputError
@@ -213,3 +215,161 @@ def align_heights(points: np.ndarray, normals: np.ndarray, height: np.ndarray,
     after = residual - jacobian @ x
     rms = float(np.sqrt((w * after ** 2).sum() / max(w.sum(), 1e-300)))
     return Alignment(transform, len(index), rank, rms, shift)
+
+
+@dataclasses.dataclass(frozen=True)
+class JointAlignment:
+    """Every scan's rigid correction at once, and how sure the fit is of it.
+
+    Attributes
+    ----------
+    transforms : (N, 4, 4) float
+        Applied to each scan's points (base frame, mm).
+    twists : (N, 6) float
+        The corrections as small motions (ω rad, t mm) about ``centre``: points move by
+        −(ω × (p − centre) + t).
+    covariance : (6N, 6N) float
+        The posterior covariance of the twists' error (the pose errors left after the fit).
+    centre : (3,) float
+    overlap : int
+        Samples two scans or more measured, that the fit used.
+    """
+
+    transforms: np.ndarray
+    twists: np.ndarray
+    covariance: np.ndarray
+    centre: np.ndarray
+    overlap: int
+
+    def height_sigma_mm(self, normals, points, shares) -> np.ndarray:
+        """(n,) float: σ (mm) along the normal at samples ``points`` (n, 3) with ``normals``
+        of a fused surface whose scans weigh in by ``shares`` (N, n) (each column summing
+        to 1, a scan's Σ 1/σ² share): sqrt(aᵀ Σ a), a the scans' weighted height Jacobians.
+        """
+        jacobian = np.hstack([np.cross(points - self.centre, normals), normals])  # (n, 6)
+        shares = np.asarray(shares, float)
+        out = np.zeros(len(points))
+        for first in range(0, len(points), 4096):  # (chunk, 6N) at a time
+            part = slice(first, first + 4096)
+            a = (shares[:, part].T[:, :, None] * jacobian[part, None, :]).reshape(
+                len(jacobian[part]), -1)
+            out[part] = ((a @ self.covariance) * a).sum(axis=1)
+        return np.sqrt(np.maximum(out, 0.0))
+
+
+def align_jointly(points: np.ndarray, normals: np.ndarray, heights: np.ndarray,
+                  weights: np.ndarray, origins: np.ndarray, *, prior_mm: float = 0.03,
+                  prior_deg: float = 0.003, min_overlap: int = 30, iterations: int = 4,
+                  centre: np.ndarray | None = None) -> JointAlignment:
+    """All scans' rigid corrections in one fit: each scan's heights along the normals brought
+    onto those of the others where they overlap, every scan's pose error with its prior.
+
+    Scan s has height h_sj (mm, along the normal n_j; NaN where it has no point) and weight
+    W_sj (Σ 1/σ²) at sample p_j. A small motion ξ_s = (ω_s, t_s) about the samples' centre c
+    changes its heights by J_j ξ_s, J_j = ((p_j − c) × n_j, n_j). The fit minimises
+
+        Σ_j Σ_s W_sj (h_sj − J_j ξ_s − H_j)² + Σ_s ξ_sᵀ P_s⁻¹ ξ_s
+
+    over the motions and the surface H (eliminated in closed form, so a sample adds only
+    where two scans or more have it: a real deviation of the part, common to every scan,
+    moves none of them). P_s is the arm's pose error about the scan's sensor origin o_s,
+    rotation σ ``prior_deg`` about a random axis (σ/√3 per component) and position
+    ``prior_mm`` per axis, moved to c: t_c = t_o + ω × (c − o_s). The prior fixes the frame
+    the scans share (their mean pose error, over √N) and the motions the overlaps do not
+    constrain. Tukey re-weighting (c = 4.685 robust σ) of each scan's residual about H keeps
+    an edge or a glare spot from pulling the fit. The posterior covariance (the inverse of
+    the normal matrix at the last weights) is what the fit leaves of the pose errors.
+
+    Parameters
+    ----------
+    points, normals : (n, 3) float
+        The samples (mm, base frame) and their unit normals.
+    heights, weights : (N, n) float
+        Each scan's height along the normal and Σ 1/σ² per sample (weight 0: none).
+    origins : (N, 3) float
+        Each scan's sensor origin (mm, base frame).
+    prior_mm, prior_deg : float
+        The arm's pose repeatability (σ).
+    min_overlap : int
+        Fewer samples shared by two scans: no correction (the prior alone).
+    centre : (3,) float, optional
+        The point the motions turn about (default: the samples' mean).
+
+    Returns
+    -------
+    JointAlignment
+
+    Examples
+    --------
+    Two scans of a plane, one 0.05 mm high: the fit splits the difference, each scan moving
+    by about half of it, as their equal priors say.
+
+    >>> rng = np.random.default_rng(0)
+    >>> p = np.c_[rng.uniform(-50, 50, (800, 2)), np.zeros(800)]
+    >>> n = np.tile([0.0, 0.0, 1.0], (800, 1))
+    >>> h = np.vstack([np.zeros(800), np.full(800, 0.05)])
+    >>> fit = align_jointly(p, n, h, np.full((2, 800), 1e4), np.array([[0, 0, 600.0]] * 2))
+    >>> fit.twists[:, 5].round(3)
+    array([-0.025,  0.025])
+    """
+    heights = np.asarray(heights, float)
+    weights = np.where(np.isfinite(heights), np.asarray(weights, float), 0.0)
+    count, n = weights.shape
+    if centre is None:
+        centre = points.mean(axis=0) if len(points) else np.zeros(3)
+    shared = (weights > 0).sum(axis=0) >= 2
+    index = np.flatnonzero(shared)
+    # the prior about each sensor origin, moved to the centre: ξ_c = T ξ_o
+    sigma_omega = np.radians(prior_deg) / np.sqrt(3.0)
+    prior_cov = np.zeros((count, 6, 6))
+    for s, origin in enumerate(np.asarray(origins, float)):  # a 6 x 6 per scan
+        lever = centre - origin
+        cross = np.array([[0, -lever[2], lever[1]], [lever[2], 0, -lever[0]],
+                          [-lever[1], lever[0], 0]])
+        move = np.block([[np.eye(3), np.zeros((3, 3))], [-cross, np.eye(3)]])
+        base = np.diag(np.r_[np.full(3, sigma_omega ** 2), np.full(3, prior_mm ** 2)])
+        prior_cov[s] = move @ base @ move.T
+    prior_info = scipy.linalg.block_diag(*[np.linalg.pinv(c) for c in prior_cov])
+    twists = np.zeros((count, 6))
+    if len(index) < min_overlap:
+        covariance = scipy.linalg.block_diag(*prior_cov)
+        return JointAlignment(np.tile(np.eye(4), (count, 1, 1)), twists, covariance, centre,
+                              len(index))
+    p, nrm = points[index], normals[index]
+    jacobian = np.hstack([np.cross(p - centre, nrm), nrm])  # (m, 6)
+    outer = jacobian[:, :, None] * jacobian[:, None, :]  # (m, 6, 6)
+    h = np.nan_to_num(heights[:, index])
+    w = weights[:, index].copy()
+    base_w = w.copy()
+    for _ in range(iterations):  # IRLS with Tukey's biweight on each scan's residual
+        total = w.sum(axis=0)
+        share = np.divide(w, total, out=np.zeros_like(w), where=total > 0)
+        # the normal matrix: Σ_j (diag(W_j) − W_j W_jᵀ / T_j) ⊗ J_jᵀ J_j, plus the prior
+        diagonal = np.einsum("sj,jkl->skl", w, outer)
+        scaled = scipy.sparse.csr_matrix(share * np.sqrt(total))  # W_sj / √T_j
+        coupled = np.zeros((count, count, 6, 6))
+        for k in range(6):
+            for l in range(k, 6):
+                block = (scaled.multiply(outer[:, k, l][None]) @ scaled.T).toarray()
+                coupled[:, :, k, l] = coupled[:, :, l, k] = block
+        normal = -coupled
+        normal[np.arange(count), np.arange(count)] += diagonal
+        normal = normal.transpose(0, 2, 1, 3).reshape(6 * count, 6 * count) + prior_info
+        mean = (share * h).sum(axis=0)
+        rhs = ((w * (h - mean))[:, :, None] * jacobian[None]).sum(axis=1).ravel()
+        twists = np.linalg.solve(normal, rhs).reshape(count, 6)
+        moved = h - twists @ jacobian.T  # (N, m)
+        surface = np.divide((w * moved).sum(axis=0), w.sum(axis=0),
+                            out=np.zeros(len(index)), where=w.sum(axis=0) > 0)
+        r = (moved - surface) * np.sqrt(base_w)
+        has = base_w > 0
+        c = 4.685 * max(1.4826 * float(np.median(np.abs(r[has]))), 1e-12)
+        w = base_w * np.clip(1 - (r / c) ** 2, 0, None) ** 2
+    covariance = np.linalg.inv(normal)
+    transforms = np.tile(np.eye(4), (count, 1, 1))
+    for s, (omega, t) in enumerate(zip(twists[:, :3], twists[:, 3:])):
+        angle = float(np.linalg.norm(omega))
+        transforms[s] = trimesh.transformations.rotation_matrix(
+            -angle, omega if angle > 0 else [0, 0, 1], centre)
+        transforms[s][:3, 3] -= t
+    return JointAlignment(transforms, twists, covariance, centre, len(index))

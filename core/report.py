@@ -132,7 +132,7 @@ def measured_map(loop, map_settings):
     k = len(loop.records)
     registration, emap, outliers = inspect(loop.surf.mesh, loop.cloud_at(k), map_settings,
                                            loop.part.placement, loop.sigma_at(k))
-    budget = uncertainty.map_budget(emap, loop.surf, loop.evaluation, loop.frame_sigma_at(k))
+    budget = uncertainty.map_budget(emap, loop.surf, loop.evaluation, loop.pose_sigma_at(k))
     emap = dataclasses.replace(emap, u_mm=budget["u"],
                                coverage_factor=map_settings.coverage_factor)
     return registration, emap, outliers, budget

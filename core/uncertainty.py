@@ -9,9 +9,10 @@ Each point of E (Eqn 2.16) is a thinned mean of measured points; its deviation D
   ``disagreement_ratio``);
 - the calibration's residual along the normal where a calibration is used (Λ's
   ``residual_mm``);
-- the robot's pose error of Pc's frame, seen along the normal (:func:`pose_sigma_mm`): the
-  scans are aligned onto one another (:func:`core.evaluator.align`), and the frame they share
-  is the mean of their poses (:func:`consensus`), so it is off by the pose error over √N.
+- the robot's pose errors, seen along the normal: what the joint fit of all the scans'
+  poses leaves of them (:func:`core.evaluator.joint_alignment`, its posterior covariance
+  carried to each sample through the scans' shares of it); one pose's error
+  (:func:`pose_sigma_mm`) where the scans are not aligned.
 
 u = sqrt(noise² + disagreement² + calibration² + pose²). The planner's knowledge only: the
 arm's stated repeatability, the sensor's σ, the data; never the world's truth, which only
@@ -24,7 +25,6 @@ import math
 
 import numpy as np
 import scipy.spatial
-import trimesh
 
 PARTS = ("noise", "disagreement", "calibration", "pose")
 
@@ -45,39 +45,7 @@ def pose_sigma_mm(repeatability_mm: float, repeatability_deg: float,
     return math.sqrt(repeatability_mm ** 2 + rotation ** 2 / 2)
 
 
-def twist(transform: np.ndarray) -> np.ndarray:
-    """(6,) float: a small rigid motion (4, 4) as (ω, τ): rotation vector (rad) and the
-    translation (mm), to first order."""
-    r = np.asarray(transform, float)
-    omega = 0.5 * np.array([r[2, 1] - r[1, 2], r[0, 2] - r[2, 0], r[1, 0] - r[0, 1]])
-    return np.r_[omega, r[:3, 3]]
-
-
-def consensus(transforms) -> np.ndarray:
-    """(4, 4) float: the frame of the mean pose of N aligned scans.
-
-    Aligned onto one another, the scans all carry the first scan's pose error e_1, and the
-    alignment of scan k undid e_k − e_1. The mean of those (0 for the first, and for a scan
-    that was not aligned) estimates e_1 − ē, and ē, the mean of N independent pose errors, is
-    the pose error over √N: undoing the mean alignment leaves that. ``transforms``: the
-    alignment of each scan (None for the identity).
-
-    >>> move = np.eye(4); move[2, 3] = 0.06
-    >>> consensus([None, move, move])[2, 3].round(3)
-    np.float64(-0.04)
-    """
-    motions = [twist(t) for t in transforms if t is not None]
-    if not motions:
-        return np.eye(4)
-    mean = np.sum(motions, axis=0) / len(transforms)
-    omega, tau = mean[:3], mean[3:]
-    angle = float(np.linalg.norm(omega))
-    out = trimesh.transformations.rotation_matrix(-angle, omega if angle > 0 else [0, 0, 1])
-    out[:3, 3] = -tau
-    return out
-
-
-def map_budget(emap, surf, evaluation, frame_sigma_mm: float) -> dict[str, np.ndarray]:
+def map_budget(emap, surf, evaluation, pose_sigma_mm) -> dict[str, np.ndarray]:
     """Per point of ``emap``: the parts of u and u itself (mm), as a dict of (m,) float
     keyed by :data:`PARTS` and ``"u"``.
 
@@ -86,12 +54,13 @@ def map_budget(emap, surf, evaluation, frame_sigma_mm: float) -> dict[str, np.nd
     emap : core.error_map.ErrorMap
         With the thinned points' σ (``sigma_mm``).
     surf : core.planning.coverage.Surface
-        The planner's samples of M; each point takes the disagreement and the calibration
-        residual of the sample nearest its CAD foot.
+        The planner's samples of M; each point takes the disagreement, the calibration
+        residual and the pose error of the sample nearest its CAD foot.
     evaluation : core.evaluator.Evaluation
         Λ of the cloud the map was made from.
-    frame_sigma_mm : float
-        The pose error of Pc's frame along the normal (mm).
+    pose_sigma_mm : (n,) float
+        The pose errors' σ along the normal per sample (mm;
+        :meth:`core.loop.FeedbackLoop.pose_sigma_at`).
     """
     if emap.sigma_mm is None:
         raise ValueError("the error map needs its points' σ (inspect with sigma=...)")
@@ -101,7 +70,7 @@ def map_budget(emap, surf, evaluation, frame_sigma_mm: float) -> dict[str, np.nd
     parts = {"noise": np.asarray(emap.sigma_mm, float),
              "disagreement": ratio * emap.sigma_mm,
              "calibration": residual,
-             "pose": np.full(len(emap.distance_mm), float(frame_sigma_mm))}
+             "pose": np.asarray(pose_sigma_mm, float)[nearest]}
     parts["u"] = np.sqrt(sum(v ** 2 for v in parts.values()))
     return parts
 

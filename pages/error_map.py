@@ -108,7 +108,8 @@ shares = st.columns(6)
 shares[0].metric("RMS u (mm)", f"{uncertainty.summary(budget)['rms_u_mm']:.4f}",
                  help="each point's standard uncertainty: fringe noise, the scans' "
                       "disagreement beyond it, the calibration's residual and the robot's "
-                      "pose error of Pc's frame, combined (RMS over the points)")
+                      "pose errors the scans' joint alignment leaves, combined (RMS over "
+                      "the points)")
 shares[1].metric("Conforming", f"{decided['conforming']:.1%}",
                  help=f"|d| + {emap.coverage_factor:g}u ≤ {tolerance:g} mm (ISO 14253-1)")
 shares[2].metric("Not proven", f"{decided['not_proven']:.1%}",

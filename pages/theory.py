@@ -102,8 +102,9 @@ st.markdown("Each measured point's signed distance to the closest triangle of M,
             "where the surface stands proud. The Error map page draws it.")
 st.markdown("Each point carries a standard uncertainty u: the fringe noise along the normal, "
             "the overlapping scans' disagreement beyond it, the calibration's residual and "
-            "the robot's pose error of Pc's frame. Conformance follows ISO 14253-1 with "
-            "U = k·u:")
+            "the robot's pose errors that the joint alignment of all the scans leaves (Δ "
+            "aligns every scan at once, each with the arm's repeatability as its prior). "
+            "Conformance follows ISO 14253-1 with U = k·u:")
 st.latex(r"|D| + U \le \mathrm{tol}\ \text{conforming},\qquad |D| - U > \mathrm{tol}\ "
          r"\text{non-conforming},\qquad \text{else not proven}")
 

@@ -127,6 +127,17 @@ def test_a_finished_plan_is_written_once_and_read_back_the_same(plate, tmp_path,
     assert second.stop == first.stop and len(second.viewpoints) == len(first.viewpoints)
     other = plan_cache.plan_name(plate[0], values, 1)
     assert other != path.name  # another seed is another plan
+    # and another version of a library the plan comes from: the cached file is not read
+    versions = plan_cache.library_versions()
+    assert versions["numba"] != "absent" and versions["open3d-cpu"] != "absent"
+    monkeypatch.setattr(plan_cache, "library_versions", lambda: {**versions, "numba": "0.1"})
+    plan_cache.fingerprint.cache_clear()
+    try:
+        assert plan_cache.plan_name(plate[0], values, 0) != path.name
+    finally:
+        monkeypatch.undo()
+        plan_cache.fingerprint.cache_clear()
+    assert plan_cache.plan_name(plate[0], values, 0) == path.name
 
 
 def test_the_pages_memo_keeps_the_last_few_results_of_each_plan():

@@ -8,6 +8,7 @@ from core import settings, uncertainty
 from core.error_map import inspect
 from core.evaluator import Fused, scan_disagreement
 from core.loop import FeedbackLoop
+from core.registration import align_jointly
 from core.samples import load_sample
 
 
@@ -19,7 +20,7 @@ def budget_of(name, seed, extra=()):
     k = len(loop.records)
     _, emap, _ = inspect(loop.surf.mesh, loop.cloud_at(k), None, part.placement,
                          sigma=loop.sigma_at(k))
-    budget = uncertainty.map_budget(emap, loop.surf, loop.evaluation, loop.frame_sigma_at(k))
+    budget = uncertainty.map_budget(emap, loop.surf, loop.evaluation, loop.pose_sigma_at(k))
     return loop, emap, budget, uncertainty.validate(emap, budget["u"], world, part.placement)
 
 
@@ -33,10 +34,11 @@ def test_u_predicts_the_error_against_the_truth(name, seed):
     assert check["rms_error_over_rms_u"] <= 1.2, check
     if name == "pillar":  # nor much too cautious where the points are far from edges
         assert check["rms_error_over_rms_u"] >= 1 / 1.2, check
-    # the parts: the frame's pose error over √N, the noise the largest part
-    n = len(loop.scans)
-    assert budget["pose"] == pytest.approx(np.full(len(emap.points), loop.pose_sigma_mm
-                                                   / np.sqrt(n)))
+    # the parts: the pose errors the joint fit leaves, about one pose's over √N where many
+    # scans overlap and never above one pose's, the noise the largest part
+    n, pose = len(loop.scans), budget["pose"]
+    assert 0 < pose.min() and pose.max() < loop.pose_sigma_mm
+    assert 0.5 < np.median(pose) / (loop.pose_sigma_mm / np.sqrt(n)) < 2
     rms = uncertainty.summary(budget)["parts_rms_mm"]
     assert rms["noise"] == max(rms.values()) and rms["calibration"] == 0.0
 
@@ -68,3 +70,58 @@ def test_the_birge_ratio_of_scans_that_agree_within_their_noise_is_near_zero():
                   np.full(n, scans - 1.0), np.zeros(n), np.zeros((3, n)))
     # scans that scatter three times their noise: a share of about sqrt(9 − 1)
     assert np.median(scan_disagreement(fused, ring)) == pytest.approx(np.sqrt(8), rel=0.15)
+
+
+def box_samples(count=3000, seed=0):
+    """Samples on a 200 x 200 x 100 mm box's top and four walls: points, normals (n, 3) and
+    the face of each (n,) int, 0 the top."""
+    rng = np.random.default_rng(seed)
+    face = rng.integers(0, 5, count)
+    uv = rng.uniform(-1, 1, (count, 2))
+    points = np.zeros((count, 3))
+    normals = np.zeros((count, 3))
+    top = face == 0
+    points[top] = np.c_[100 * uv[top], np.full(top.sum(), 100.0)]
+    normals[top] = [0, 0, 1]
+    for f, (axis, sign) in enumerate([(0, 1), (0, -1), (1, 1), (1, -1)], start=1):
+        on = face == f
+        points[on, axis] = sign * 100.0
+        points[on, 1 - axis] = 100 * uv[on, 0]
+        points[on, 2] = 50 + 50 * uv[on, 1]
+        normals[on, axis] = sign
+    return points, normals, face
+
+
+def test_the_joint_fits_covariance_is_the_spread_of_its_pose_errors():
+    # eight scans of a box, each of its top and two walls, with pose errors drawn as the
+    # prior says: the fit's error, measured against those true errors in its own
+    # covariance, is chi-squared with 6N degrees of freedom, and the frame the scans share
+    # is fixed to about one pose's error over √N
+    points, normals, face = box_samples()
+    rng = np.random.default_rng(1)
+    scans, sigma_h, prior_mm, prior_deg = 8, 0.01, 0.03, 0.003
+    origins = np.c_[rng.uniform(-300, 300, (scans, 2)), np.full(scans, 700.0)]
+    centre = points.mean(axis=0)
+    jacobian = np.hstack([np.cross(points - centre, normals), normals])
+    statistic, common = [], []
+    for _ in range(20):
+        omega = rng.normal(0, np.radians(prior_deg) / np.sqrt(3), (scans, 3))
+        t_origin = rng.normal(0, prior_mm, (scans, 3))
+        t_centre = t_origin + np.cross(omega, centre - origins)
+        truth = np.c_[omega, t_centre]
+        seen = np.zeros((scans, len(points)), bool)
+        for s in range(scans):
+            walls = rng.choice([1, 2, 3, 4], 2, replace=False)
+            seen[s] = (face == 0) | np.isin(face, walls)
+        heights = np.where(seen, truth @ jacobian.T + rng.normal(0, sigma_h, seen.shape), np.nan)
+        fit = align_jointly(points, normals, heights, np.where(seen, sigma_h ** -2, 0.0),
+                            origins, prior_mm=prior_mm, prior_deg=prior_deg, centre=centre)
+        error = (fit.twists - truth).ravel()
+        statistic.append(error @ np.linalg.solve(fit.covariance, error))
+        common.append(np.abs((fit.twists - truth)[:, 3:].mean(axis=0)))
+    dof = 6 * scans
+    # the mean of 20 chi-squared draws of 48 dof: 48 ± 3σ (σ = sqrt(2·48/20))
+    assert abs(np.mean(statistic) - dof) < 3 * np.sqrt(2 * dof / 20), np.mean(statistic)
+    # the shared frame's position: about the prior over √N, far under one pose's error
+    assert np.sqrt(np.mean(np.square(common))) < 2 * prior_mm / np.sqrt(scans)
+
