@@ -354,6 +354,30 @@ def align(surf: Surface, scan: Scan, scans: list[Scan], radius_mm: float,
                                normals=normals), fit
 
 
+def sigma_along_m(surf: Surface, points: np.ndarray, camera: np.ndarray,
+                  sigma_mm: np.ndarray) -> np.ndarray:
+    """(n,) float: σ along the camera rays ``sigma_mm`` (n,) of ``points`` (n, 3) seen off
+    M: times |cos α|, α between each point's ray from ``camera`` (3,) (its scan's optical
+    centre, mm) and M's normal at the point's closest point on M (|cos α| at least 0.2, as
+    :meth:`core.scanner.Scan.along_normal`).
+
+    The sensor's own normal estimate (what :attr:`core.scanner.Scan.sigma_normal_mm` uses)
+    is noisy, and where the view grazes the surface, |cos α| of a noisy normal is biased up:
+    the σ it gives overstates the error of the sensor's noisiest points about 1.5× (raw
+    points of the sample parts, the top 3 % of σ, benchmarks/RESULTS.md). Λ and Δ know M,
+    and M's normal at the point is what its deviation is measured along.
+    """
+    points = np.asarray(points, float)
+    if not len(points):
+        return np.zeros(0)
+    closest = surf.scene.compute_closest_points(o3d.core.Tensor(points.astype(np.float32)))
+    normals = surf.mesh.face_normals[closest["primitive_ids"].numpy()]
+    ray = points - np.asarray(camera, float)
+    ray /= np.linalg.norm(ray, axis=1, keepdims=True)
+    cos = np.abs(np.einsum("ij,ij->i", ray, normals))
+    return np.asarray(sigma_mm, float) * np.clip(cos, 0.2, 1.0)
+
+
 def alignment_twist(alignment, centre) -> np.ndarray:
     """(6,) float: an :class:`~core.registration.Alignment`'s correction as the small motion
     (ω, t) about ``centre`` (3,) that :func:`~core.registration.align_jointly` fits: points

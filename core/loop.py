@@ -17,7 +17,7 @@ import trimesh
 from core import settings as registry
 from core.error_map import fused_rms_vs_truth
 from core.errors import InputError
-from core.evaluator import align, evaluate, joint_alignment
+from core.evaluator import align, evaluate, joint_alignment, sigma_along_m
 from core.planning.cone import ROLLS_DEG, cone_measurable, cone_views
 from core.planning.context import PlanContext
 from core.planning.coverage import (measurable, measurable_many, measured_by_any, ray_scene,
@@ -47,21 +47,21 @@ class KeptScan:
     viewpoint : Viewpoint
     points : (n, 3) float32
         The aligned points (mm, base frame).
-    sigma_normal_mm : (n,) float32
-        Each point's σ along the surface normal (mm; :attr:`core.scanner.Scan.sigma_normal_mm`).
+    sigma_mm : (n,) float32
+        Each point's σ along its camera ray (mm; :attr:`core.scanner.Scan.sigma_mm`).
     causes : (h, w) uint8
         The image processor's verdict per pixel.
     """
 
     viewpoint: object
     points: np.ndarray
-    sigma_normal_mm: np.ndarray
+    sigma_mm: np.ndarray
     causes: np.ndarray
 
     @classmethod
     def of(cls, scan) -> "KeptScan":
         return cls(scan.viewpoint, scan.points.astype(np.float32),
-                   scan.sigma_normal_mm.astype(np.float32), scan.causes)
+                   scan.sigma_mm.astype(np.float32), scan.causes)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -301,10 +301,11 @@ class FeedbackLoop:
         return self.joint_at(k)[1]
 
     def sigma_at(self, k: int) -> np.ndarray:
-        """(n,) float: the σ of each point of :meth:`cloud_at` ``k`` along the surface normal
-        (mm, :attr:`core.scanner.Scan.sigma_normal_mm`), in its order."""
+        """(n,) float: the σ of each point of :meth:`cloud_at` ``k`` along M's normal (mm,
+        :func:`core.evaluator.sigma_along_m`), in its order."""
         scans = [s for s in self.scans if s.viewpoint.k <= k]
-        return np.concatenate([s.sigma_normal_mm for s in scans]).astype(float) if scans \
+        return np.concatenate([sigma_along_m(self.surf, s.points, s.viewpoint.position,
+                                             s.sigma_mm) for s in scans]) if scans \
             else np.zeros(0)
 
     def _measurable(self) -> tuple[np.ndarray, np.ndarray]:

@@ -3,10 +3,11 @@
 import numpy as np
 import pytest
 import scipy.sparse
+import trimesh
 
 from core import settings, uncertainty
-from core.error_map import inspect
-from core.evaluator import Fused, scan_disagreement
+from core.error_map import error_map, inspect
+from core.evaluator import Fused, scan_disagreement, sigma_along_m
 from core.loop import FeedbackLoop
 from core.registration import align_jointly
 from core.samples import load_sample
@@ -125,3 +126,29 @@ def test_the_joint_fits_covariance_is_the_spread_of_its_pose_errors():
     # the shared frame's position: about the prior over √N, far under one pose's error
     assert np.sqrt(np.mean(np.square(common))) < 2 * prior_mm / np.sqrt(scans)
 
+
+def test_the_sigma_along_ms_normal_is_the_raw_points_error_in_every_band():
+    # the step block's raw points without pose error: their true error along M's normal over
+    # their σ is about 1 from the quietest to the noisiest 3 %, which the sensor's own
+    # normal estimate overstates (about 0.65 there: grazing views)
+    part, world = load_sample("step_block")
+    values = settings.parse_assignments(["tc.resolution_px=320x256", "loop.max_iter=0",
+                                         "world.pose_error_mm=0", "world.pose_error_deg=0"])
+    loop = FeedbackLoop(part, world, values, seed=1)
+    loop.run()
+    error, ours, sensors = [], [], []
+    for scan in loop.scans:
+        emap = error_map(loop.surf.mesh, scan.points, 0.2)
+        error.append(emap.distance_mm - world.deviation_at(
+            trimesh.transform_points(emap.foot, np.linalg.inv(part.placement))))
+        ours.append(sigma_along_m(loop.surf, scan.points, scan.viewpoint.position,
+                                  scan.sigma_mm))
+        sensors.append(scan.sigma_normal_mm)
+    error, ours, sensors = map(np.concatenate, (error, ours, sensors))
+    for sigma, low, high in ((ours, 0.85, 1.15), (sensors, 0.0, 0.8)):
+        top = sigma >= np.quantile(sigma, 0.97)
+        ratio = np.sqrt(np.mean(error[top] ** 2) / np.mean(sigma[top] ** 2))
+        assert low <= ratio <= high, ratio
+    for lo, hi in zip(*np.quantile(ours, [[0, 0.5, 0.9], [0.5, 0.9, 0.97]])):
+        band = (ours >= lo) & (ours < hi)
+        assert 0.9 <= np.sqrt(np.mean(error[band] ** 2) / np.mean(ours[band] ** 2)) <= 1.1
