@@ -8,6 +8,8 @@ import dataclasses
 
 import numpy as np
 import open3d as o3d
+import scipy.sparse
+import scipy.sparse.csgraph
 import trimesh
 
 from core.errors import InputError
@@ -279,8 +281,23 @@ def curvature_deg(mesh: trimesh.Trimesh, crease_deg: float = 45.0) -> np.ndarray
     return out
 
 
+def face_groups(mesh: trimesh.Trimesh, crease_deg: float = 45.0) -> np.ndarray:
+    """(n_faces,) int: a label per triangle, the same for triangles joined across edges
+    under ``crease_deg`` (a curved panel is one group; a box's faces are six).
+
+    >>> len(np.unique(face_groups(trimesh.creation.box())))
+    6
+    >>> len(np.unique(face_groups(trimesh.creation.icosphere(subdivisions=3))))
+    1
+    """
+    joined = mesh.face_adjacency[np.degrees(mesh.face_adjacency_angles) < crease_deg]
+    n = len(mesh.faces)
+    graph = scipy.sparse.coo_matrix((np.ones(len(joined)), joined.T), shape=(n, n))
+    return scipy.sparse.csgraph.connected_components(graph, directed=False)[1]
+
+
 def voxel_mean(points, keys, sigma=None):
-    """Points (n, 3) combined per voxel ``keys`` (n, 3) int: weighted by 1/σ² when ``sigma``
+    """Points (n, 3) combined per voxel ``keys`` (n, k) int: weighted by 1/σ² when ``sigma``
     (n,) mm is given (as Λ fuses), else plainly averaged.
 
     Returns
@@ -311,10 +328,12 @@ def thin(points, foot, face, mesh: trimesh.Trimesh, flat_voxel_mm: float = 1.0, 
     The voxel is ``flat_voxel_mm`` on flat CAD triangles and shrinks to half of it where the
     surface bends (the triangle's angle to its neighbours rising to 30°), so curved regions
     keep up to four times the points per area. Points are binned by their closest point on M
-    (``foot``), so a voxel boundary never cuts a surface along its noise, and the points of a
-    voxel are combined, which averages their noise too: weighted by 1/σ² when ``sigma`` is
-    given (:func:`voxel_mean`, as Λ fuses), so a dark-paint or grazing scan does not count as
-    much as a good one where they overlap.
+    (``foot``), so a voxel boundary never cuts a surface along its noise, and by the face
+    group of their closest triangle (:func:`face_groups`), so a voxel at a sharp edge never
+    averages points of two faces into one that lies on neither. The points of a voxel are
+    combined, which averages their noise too: weighted by 1/σ² when ``sigma`` is given
+    (:func:`voxel_mean`, as Λ fuses), so a dark-paint or grazing scan does not count as much
+    as a good one where they overlap.
 
     Parameters
     ----------
@@ -333,6 +352,7 @@ def thin(points, foot, face, mesh: trimesh.Trimesh, flat_voxel_mm: float = 1.0, 
         Its σ (mm), the voxel's points combined; None without ``sigma``.
     """
     bend = np.clip(curvature_deg(mesh)[face] / 30.0, 0.0, 1.0)
+    group = face_groups(mesh)[face]
     level = np.round(bend * 3).astype(int)  # four classes of bending, one grid each
     out, out_sigma = [], []
     for cls in range(4):  # four grids, each vectorised over its points
@@ -341,7 +361,8 @@ def thin(points, foot, face, mesh: trimesh.Trimesh, flat_voxel_mm: float = 1.0, 
             continue
         size = flat_voxel_mm * (1.0 - cls / 6)
         # offset off round numbers, where CAD faces tend to lie
-        voxel = np.floor(foot[index] / size + 0.3719).astype(np.int64)
+        voxel = np.column_stack([np.floor(foot[index] / size + 0.3719).astype(np.int64),
+                                 group[index]])
         mean, combined = voxel_mean(points[index], voxel,
                                     None if sigma is None else np.asarray(sigma)[index])
         out.append(mean)

@@ -46,6 +46,16 @@ def test_thinning_keeps_more_points_where_the_surface_bends():
     assert len(kept) < 0.5 * len(points)
 
 
+def test_thinning_never_averages_two_faces_of_a_sharp_edge_into_a_point_off_both():
+    # points exactly on a box, dense along its edges: every thinned point is still on M
+    # (a voxel at an edge that mixed the two faces would put its point inside the box)
+    mesh = trimesh.creation.box((100.0, 80.0, 60.0))
+    points, face = trimesh.sample.sample_surface(mesh, 400_000, seed=0)
+    kept, _ = thin(points, points, face, mesh, 1.0)
+    assert len(kept) < 0.2 * len(points)
+    assert np.abs(error_map(mesh, kept).distance_mm).max() < 1e-3  # 0.22 mm mixing the faces
+
+
 def test_icp_removes_a_known_rigid_offset():
     mesh = load_sample("step_block")[0].placed()
     rng = np.random.default_rng(0)
