@@ -21,7 +21,7 @@ import trimesh
 from core import sensor as instrument
 from core.constraints import TaskConstraints
 from core.planning.coverage import Surface, sample_graph, unoccluded
-from core.registration import align_heights
+from core.registration import align_heights, align_jointly, height_jacobian
 from core.scanner import (BACKGROUND, GLARE, GRAZING, LOW_CONTRAST, OUT_OF_FOCUS, SHADOW,
                           VALID, Scan)
 from core.sensor import SensorConfig
@@ -404,11 +404,9 @@ def joint_alignment(surf: Surface, scans: list[Scan], alignments: list, cache: d
     errors left by the fit give the fused surface at each sample (at a sample no scan has,
     that of the nearest sample one has: a point mapped there came from the scans near it).
     """
-    from core.registration import align_jointly
-
     n = len(surf.points)
     centre = surf.points.mean(axis=0)
-    jacobian = np.hstack([np.cross(surf.points - centre, surf.normals), surf.normals])
+    jacobian = height_jacobian(surf.points, surf.normals, centre)
     weights, heights = np.zeros((len(scans), n)), np.full((len(scans), n), np.nan)
     for s, (scan, fit) in enumerate(zip(scans, alignments)):  # a scan's samples at a time
         has, columns = cache[id(scan)][1]

@@ -126,6 +126,31 @@ class Alignment:
     shift_mm: float
 
 
+def height_jacobian(points: np.ndarray, normals: np.ndarray, centre) -> np.ndarray:
+    """(n, 6) float: how the heights along ``normals`` at ``points`` (n, 3) change with a
+    small motion (ω, t) about ``centre``: ((p − centre) × n, n)."""
+    return np.hstack([np.cross(points - centre, normals), normals])
+
+
+def motion(omega, t, centre) -> np.ndarray:
+    """(4, 4) float: the rigid transform that moves points by −(ω × (p − centre) + t), ω
+    (3,) rad and t (3,) mm small."""
+    angle = float(np.linalg.norm(omega))
+    transform = trimesh.transformations.rotation_matrix(
+        -angle, omega if angle > 0 else [0, 0, 1], centre)
+    transform[:3, 3] -= t
+    return transform
+
+
+def tukey_weights(residual: np.ndarray, base: np.ndarray, among=None) -> np.ndarray:
+    """``base`` weights times Tukey's biweight of ``residual`` (in units of the expected
+    spread), c = 4.685 robust σ (1.4826 × the median absolute residual, over ``among``, a
+    mask, if given)."""
+    spread = np.abs(residual if among is None else residual[among])
+    c = 4.685 * max(1.4826 * float(np.median(spread)), 1e-12)
+    return base * np.clip(1 - (residual / c) ** 2, 0, None) ** 2
+
+
 def align_heights(points: np.ndarray, normals: np.ndarray, height: np.ndarray,
                   weight: np.ndarray, reference_height: np.ndarray,
                   reference_weight: np.ndarray, *, prior_mm: float = 0.03,
@@ -184,7 +209,7 @@ def align_heights(points: np.ndarray, normals: np.ndarray, height: np.ndarray,
     p, n = points[index], normals[index]
     centre = p.mean(axis=0)
     arm = p - centre
-    jacobian = np.hstack([np.cross(arm, n), n])  # (m, 6): d(height)/d(ω, t)
+    jacobian = height_jacobian(p, n, centre)  # (m, 6): d(height)/d(ω, t)
     residual = height[index] - reference_height[index]
     base = 1.0 / (1.0 / weight[index] + 1.0 / reference_weight[index])
     # the prior's information, two poses' errors: (√2 σ)^-2 per component (0 sigma: fixed)
@@ -196,8 +221,7 @@ def align_heights(points: np.ndarray, normals: np.ndarray, height: np.ndarray,
         normal = (jacobian * w[:, None]).T @ jacobian + np.diag(prior)
         x = np.linalg.solve(normal, jacobian.T @ (w * residual))
         r = (residual - jacobian @ x) * np.sqrt(base)  # in units of the expected spread
-        c = 4.685 * max(1.4826 * float(np.median(np.abs(r))), 1e-12)
-        w = base * np.clip(1 - (r / c) ** 2, 0, None) ** 2
+        w = tukey_weights(r, base)
     # degrees of freedom the data fix better than the prior does
     scaled = np.linalg.eigvalsh((jacobian * w[:, None]).T @ jacobian / prior[:, None] ** 0.5
                                 / prior[None, :] ** 0.5)
@@ -207,11 +231,7 @@ def align_heights(points: np.ndarray, normals: np.ndarray, height: np.ndarray,
     shift = float(np.linalg.norm(np.cross(omega, arm) + t, axis=1).max())
     if rank == 0 or shift > max_shift_mm or not np.isfinite(shift):
         return identity
-    angle = float(np.linalg.norm(omega))
-    rotation = trimesh.transformations.rotation_matrix(
-        -angle, omega if angle > 0 else [0, 0, 1], centre)
-    transform = rotation.copy()
-    transform[:3, 3] -= t
+    transform = motion(omega, t, centre)
     after = residual - jacobian @ x
     rms = float(np.sqrt((w * after ** 2).sum() / max(w.sum(), 1e-300)))
     return Alignment(transform, len(index), rank, rms, shift)
@@ -246,7 +266,7 @@ class JointAlignment:
         of a fused surface whose scans weigh in by ``shares`` (N, n) (each column summing
         to 1, a scan's Σ 1/σ² share): sqrt(aᵀ Σ a), a the scans' weighted height Jacobians.
         """
-        jacobian = np.hstack([np.cross(points - self.centre, normals), normals])  # (n, 6)
+        jacobian = height_jacobian(points, normals, self.centre)  # (n, 6)
         shares = np.asarray(shares, float)
         out = np.zeros(len(points))
         for first in range(0, len(points), 4096):  # (chunk, 6N) at a time
@@ -336,7 +356,7 @@ def align_jointly(points: np.ndarray, normals: np.ndarray, heights: np.ndarray,
         return JointAlignment(np.tile(np.eye(4), (count, 1, 1)), twists, covariance, centre,
                               len(index))
     p, nrm = points[index], normals[index]
-    jacobian = np.hstack([np.cross(p - centre, nrm), nrm])  # (m, 6)
+    jacobian = height_jacobian(p, nrm, centre)  # (m, 6)
     outer = jacobian[:, :, None] * jacobian[:, None, :]  # (m, 6, 6)
     h = np.nan_to_num(heights[:, index])
     w = weights[:, index].copy()
@@ -362,14 +382,8 @@ def align_jointly(points: np.ndarray, normals: np.ndarray, heights: np.ndarray,
         surface = np.divide((w * moved).sum(axis=0), w.sum(axis=0),
                             out=np.zeros(len(index)), where=w.sum(axis=0) > 0)
         r = (moved - surface) * np.sqrt(base_w)
-        has = base_w > 0
-        c = 4.685 * max(1.4826 * float(np.median(np.abs(r[has]))), 1e-12)
-        w = base_w * np.clip(1 - (r / c) ** 2, 0, None) ** 2
+        w = tukey_weights(r, base_w, among=base_w > 0)
     covariance = np.linalg.inv(normal)
-    transforms = np.tile(np.eye(4), (count, 1, 1))
-    for s, (omega, t) in enumerate(zip(twists[:, :3], twists[:, 3:])):
-        angle = float(np.linalg.norm(omega))
-        transforms[s] = trimesh.transformations.rotation_matrix(
-            -angle, omega if angle > 0 else [0, 0, 1], centre)
-        transforms[s][:3, 3] -= t
+    transforms = np.array([motion(omega, t, centre) for omega, t in zip(twists[:, :3],
+                                                                          twists[:, 3:])])
     return JointAlignment(transforms, twists, covariance, centre, len(index))
