@@ -18,7 +18,7 @@ from core.planning.patches import segment
 from core.program import program_csv, robot_program
 from core.report import loop_report, measured_map
 from pages import common
-from viz.figures import error_map_figure, histogram_figure
+from viz.figures import MAX_MAP_POINTS, drawn, error_map_figure, histogram_figure
 
 common.page_start()
 
@@ -135,7 +135,9 @@ with left:
         "decision": f"Green proven in ±{tolerance:g} mm, red proven out, amber not proven "
                     f"(U = {emap.coverage_factor:g}u straddles the limit).",
         "scale": f"Red stands proud of M, blue sunk; the scale spans ±{2 * tolerance:g} mm."
-    }[colours])
+    }[colours] + (f" Drawn: {drawn(len(emap.points), MAX_MAP_POINTS):,} of the "
+                  f"{len(emap.points):,} points, evenly spread; the figures above count them "
+                  "all." if len(emap.points) > MAX_MAP_POINTS else ""))
 with right:
     st.plotly_chart(histogram_figure(emap.histogram(), tolerance), key="histogram")
     st.markdown(f"min **{summary['min_mm']:+.4f}**, 5 % **{summary['p5_mm']:+.4f}**, median "

@@ -10,7 +10,7 @@ from core.errors import InputError
 from core.export import TABLE1_COLUMNS
 from core.loop import FeedbackLoop
 from pages import common
-from viz.figures import convergence_figure, plan_figure, robot_figure
+from viz.figures import MAX_BROWSER_POINTS, convergence_figure, plan_figure, robot_figure
 
 common.page_start()
 
@@ -179,4 +179,5 @@ else:
     st.caption(f"Viewpoint #{view.id} is not reachable: {result.reason}. The sensor is drawn "
                "alone; the planner keeps the viewpoint, flagged.")
 cloud_points = 0 if cloud is None else len(cloud)
-st.caption(f"Pc at k = {k}: {cloud_points:,} points (the 3D view shows at most 80,000).")
+st.caption(f"Pc at k = {k}: {cloud_points:,} points (the 3D view shows at most "
+           f"{MAX_BROWSER_POINTS:,}, evenly spread).")

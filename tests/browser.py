@@ -93,16 +93,30 @@ def browser_page(width: int = 1400, height: int = 1000, webgl: bool = True):
             browser.close()
 
 
+# every Streamlit plotly chart on the page holds a plot that plotly has laid out and shown
+# (Streamlit hides a chart until it knows its width, and loads plotly's code on first use)
+PLOTS_LAID_OUT = """() => Array.from(document.querySelectorAll("[data-testid='stPlotlyChart']"))
+    .every(chart => {
+        const plot = chart.querySelector('.js-plotly-plot');
+        return plot && plot._fullLayout && getComputedStyle(plot).visibility !== 'hidden';
+    })"""
+TWO_FRAMES = "() => new Promise(done => requestAnimationFrame(() => requestAnimationFrame(done)))"
+
+
+def painted(page, timeout_ms: int = 90_000) -> None:
+    """Wait until every plotly chart is laid out and the page has painted two frames since:
+    plotly draws its WebGL canvases after the script ends, which can hold the page's main
+    thread for many seconds (software WebGL), so a click after this is not timed out by it."""
+    page.wait_for_function(PLOTS_LAID_OUT, timeout=timeout_ms)
+    page.evaluate(TWO_FRAMES)
+
+
 def wait_until_idle(page, timeout_ms: int = 90_000) -> None:
-    """Wait until the Streamlit script has finished running and the page has settled."""
+    """Wait until the Streamlit script has finished running and the page has painted."""
     page.wait_for_timeout(800)  # a click's rerun starts a moment after the click
     page.wait_for_selector("[data-testid='stApp'][data-test-script-state='notRunning']",
                            timeout=timeout_ms)
-    page.wait_for_timeout(1500)  # plotly draws its WebGL canvas after the script ends
-    # ... which can hold the page's main thread for many seconds (software WebGL): wait
-    # until it has painted two frames, so a click after this is not timed out by the drawing
-    page.evaluate("() => new Promise(done => requestAnimationFrame(() => "
-                  "requestAnimationFrame(done)))")
+    painted(page, timeout_ms)
 
 
 def full_page_shot(page, path) -> None:
@@ -113,10 +127,10 @@ def full_page_shot(page, path) -> None:
                            "'[data-testid=stMain], [data-testid=stAppViewContainer]'), "
                            "e => e.scrollHeight))")
     page.set_viewport_size({"width": size["width"], "height": max(size["height"], height)})
-    page.wait_for_timeout(1500)  # plotly redraws its canvases at the new size
+    painted(page)  # the charts keep their width; the newly shown part of the page is painted
     page.screenshot(path=str(path), full_page=True)
     page.set_viewport_size(size)
-    page.wait_for_timeout(500)
+    painted(page)
 
 
 def image_spread(png: bytes) -> float:

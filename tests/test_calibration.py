@@ -121,11 +121,11 @@ def test_bad_calibration_files_are_input_errors(tmp_path):
         calib.load_calibration(tmp_path / "bad.json")
 
 
-def test_cli_calibrates_and_plans_with_the_file(tmp_path):
-    from tests.test_cli import run
+def test_cli_calibrates_and_plans_with_the_file(tmp_path, capfd):
+    from tests.test_cli import run_here
 
-    result = run("calibrate", "--resolution", "320x256", "--out", str(tmp_path / "cal"),
-                 "--quiet")
+    result = run_here(capfd, "calibrate", "--resolution", "320x256", "--out",
+                      str(tmp_path / "cal"), "--quiet")
     assert result.returncode == 0, result.stderr
     doc = json.loads((tmp_path / "cal" / "calib.json").read_text())
     for key in ("reprojection_px", "flatness_before_mm", "flatness_after_mm", "camera",
@@ -133,24 +133,25 @@ def test_cli_calibrates_and_plans_with_the_file(tmp_path):
         assert key in doc
     assert doc["flatness_after_mm"] * 5 <= doc["flatness_before_mm"]
     calib_file = str(tmp_path / "cal" / "calib.json")
-    result = run("plan", "two_tone_plate", "--resolution", "320x256", "--max-iter", "0",
-                 "--quiet", "--out", str(tmp_path / "plan"), "--calibration", calib_file)
+    result = run_here(capfd, "plan", "two_tone_plate", "--resolution", "320x256", "--max-iter",
+                      "0", "--quiet", "--out", str(tmp_path / "plan"), "--calibration",
+                      calib_file)
     assert result.returncode == 0, result.stderr
     report = json.loads((tmp_path / "plan" / "report.json").read_text())
     assert report["calibration"]["source"] == calib_file
     assert report["settings"]["world.projector_gamma"] == "2.2"  # the instrument it was made on
-    result = run("plan", "two_tone_plate", "--resolution", "320x256", "--max-iter", "0",
-                 "--quiet", "--out", str(tmp_path / "default"))
+    result = run_here(capfd, "plan", "two_tone_plate", "--resolution", "320x256", "--max-iter",
+                      "0", "--quiet", "--out", str(tmp_path / "default"))
     assert json.loads((tmp_path / "default" / "report.json").read_text())["calibration"][
         "source"] == "default"
 
 
 @pytest.mark.parametrize("command", ["scan", "plan"])
-def test_cli_bad_calibration_file_exits_2_with_one_error_line(command, tmp_path):
-    from tests.test_cli import run
+def test_cli_bad_calibration_file_exits_2_with_one_error_line(command, tmp_path, capfd):
+    from tests.test_cli import run_here
 
     (tmp_path / "calib.json").write_text('{"camera": 1}')
-    result = run(command, "two_tone_plate", "--quiet", "--calibration",
+    result = run_here(capfd, command, "two_tone_plate", "--quiet", "--calibration",
                  str(tmp_path / "calib.json"))
     assert result.returncode == 2
     lines = result.stderr.strip().splitlines()

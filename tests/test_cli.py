@@ -15,14 +15,20 @@ ROOT = Path(__file__).resolve().parent.parent
 
 
 def run(*args):
+    """``python -m core *args`` in a process of its own: the real process, its exit code, its
+    signals and everything its libraries print. Each pays 2-5 s of imports and of loading
+    the compiled kernels, so the suite keeps these to the checks of the process itself: one
+    run of each working command that is also run here (a second process gives the same
+    report), the refusals of ``test_bad_input_exits_2_with_one_error_line``, the files no
+    library can read, a quiet plan's empty stderr, and the runs that are killed."""
     return subprocess.run([sys.executable, "-m", "core", *args], cwd=ROOT, capture_output=True,
                           text=True, timeout=120)
 
 
 def run_here(capfd, *args):
     """The same command line run by ``core.__main__.main`` in this process, its output read
-    at the file descriptors (``capfd``: what C libraries write too): for input that is
-    refused, where a new process would spend its seconds importing the libraries."""
+    at the file descriptors (``capfd``: what C libraries write too), its exit code what
+    ``main`` returns: a new process would spend its seconds importing the libraries."""
     capfd.readouterr()
     with contextlib.chdir(ROOT):
         code = main(list(args))
@@ -30,23 +36,23 @@ def run_here(capfd, *args):
     return subprocess.CompletedProcess(args, code, out, err)
 
 
-def test_parts_lists_every_sample_with_triangles_and_size():
-    result = run("parts")
+def test_parts_lists_every_sample_with_triangles_and_size(capfd):
+    result = run_here(capfd, "parts")
     assert result.returncode == 0, result.stderr
     lines = result.stdout.strip().splitlines()
     assert len(lines) == 5  # header and four parts
     assert lines[1].split()[:2] == ["pillar", "2,768"]
 
 
-def test_config_prints_every_setting_with_default_and_unit():
-    result = run("config")
+def test_config_prints_every_setting_with_default_and_unit(capfd):
+    result = run_here(capfd, "config")
     assert result.returncode == 0
     assert "tc.standoff_mm" in result.stdout and "600" in result.stdout
     assert "loop.q_tol" in result.stdout and "0.025" in result.stdout
 
 
-def test_part_reports_size_and_repairs_as_json():
-    result = run("part", "glossy_dome", "--json")
+def test_part_reports_size_and_repairs_as_json(capfd):
+    result = run_here(capfd, "part", "glossy_dome", "--json")
     assert result.returncode == 0
     summary = json.loads(result.stdout)
     assert summary["triangles"] == 3200 and summary["watertight"]
@@ -78,12 +84,12 @@ def test_wrong_unit_file_suggests_the_right_one(tmp_path):
     assert run("part", str(path), "--units", "m").returncode == 0
 
 
-def test_scan_writes_its_report_cloud_and_images(tmp_path):
+def test_scan_writes_its_report_cloud_and_images(tmp_path, capfd):
     import cv2
     import open3d as o3d
 
     out = tmp_path / "scan"
-    result = run("scan", "step_block", "--resolution", "320x256", "--shots", "2", "--seed", "3",
+    result = run_here(capfd, "scan", "step_block", "--resolution", "320x256", "--shots", "2", "--seed", "3",
                  "--out", str(out))
     assert result.returncode == 0, result.stderr
     assert "points" in result.stderr  # the progress line
@@ -103,11 +109,11 @@ def test_scan_writes_its_report_cloud_and_images(tmp_path):
     assert cv2.imread(str(out / "fringe.png"), 0).shape == (256, 320)
 
 
-def test_scan_is_repeatable_with_a_seed(tmp_path):
+def test_scan_is_repeatable_with_a_seed(tmp_path, capfd):
     reports = []
-    for k in range(2):
-        assert run("scan", "two_tone_plate", "--resolution", "160x128", "--quiet", "--seed", "5",
-                   "--out", str(tmp_path / str(k))).returncode == 0
+    for k, runner in enumerate((run, lambda *args: run_here(capfd, *args))):  # two processes
+        assert runner("scan", "two_tone_plate", "--resolution", "160x128", "--quiet", "--seed",
+                      "5", "--out", str(tmp_path / str(k))).returncode == 0
         report = json.loads((tmp_path / str(k) / "scan.json").read_text())
         reports.append((report["pixels"], report["sigma_mm"]))
     assert reports[0] == reports[1]
@@ -129,8 +135,8 @@ def test_scan_bad_input_exits_2_with_one_error_line(args, message, capfd):
     assert len(lines) == 1 and lines[0].startswith("error: ") and message in lines[0]
 
 
-def test_views_writes_v0_and_compares_with_the_baseline(tmp_path):
-    result = run("views", "two_tone_plate", "--baseline", "--out", str(tmp_path))
+def test_views_writes_v0_and_compares_with_the_baseline(tmp_path, capfd):
+    result = run_here(capfd, "views", "two_tone_plate", "--baseline", "--out", str(tmp_path))
     assert result.returncode == 0, result.stderr
     # V0 holds only views the PUMA 560 reaches: the top and tilted views of the sides (the
     # straight side views 600 mm out are beyond its reach)
@@ -147,11 +153,11 @@ def test_views_with_a_field_needing_thousands_of_views_says_how_to_fix_it(capfd)
     assert len(result.stderr.strip().splitlines()) == 1
 
 
-def test_plan_writes_report_table1_and_viewpoints_and_repeats_with_a_seed(tmp_path):
+def test_plan_writes_report_table1_and_viewpoints_and_repeats_with_a_seed(tmp_path, capfd):
     reports = []
-    for k in range(2):
+    for k, runner in enumerate((run, lambda *args: run_here(capfd, *args))):  # two processes
         out = tmp_path / str(k)
-        result = run("plan", "two_tone_plate", "--resolution", "320x256", "--seed", "7",
+        result = runner("plan", "two_tone_plate", "--resolution", "320x256", "--seed", "7",
                      "--max-iter", "3", "--out", str(out))
         assert result.returncode == 0, result.stderr
         assert "k=0:" in result.stderr and "stop:" in result.stderr  # progress lines
@@ -273,8 +279,8 @@ def test_a_urdf_that_does_not_load_exits_2_with_one_error_line(tmp_path):
     assert result.returncode == 2 and len(lines) == 1 and "does not load" in lines[0]
 
 
-def test_place_prints_the_best_placements_and_plan_uses_the_chosen_one(tmp_path):
-    result = run("place", "two_tone_plate", "--out", str(tmp_path), "--top", "3", "--quiet")
+def test_place_prints_the_best_placements_and_plan_uses_the_chosen_one(tmp_path, capfd):
+    result = run_here(capfd, "place", "two_tone_plate", "--out", str(tmp_path), "--top", "3", "--quiet")
     assert result.returncode == 0, result.stderr
     rows = result.stdout.strip().splitlines()
     assert rows[0].split()[:2] == ["rank", "pose"] and len(rows) == 4
@@ -282,7 +288,7 @@ def test_place_prints_the_best_placements_and_plan_uses_the_chosen_one(tmp_path)
     # best first to 0.01 (ties go to the more stable pose, the smaller turn and offset)
     assert coverages[0] >= max(coverages) - 0.01 and coverages[0] > 0.9
     chosen = json.loads((tmp_path / "placement.json").read_text())["chosen"]
-    result = run("plan", "two_tone_plate", "--place", str(tmp_path / "placement.toml"),
+    result = run_here(capfd, "plan", "two_tone_plate", "--place", str(tmp_path / "placement.toml"),
                  "--resolution", "160x128", "--max-iter", "0", "--quiet", "--out",
                  str(tmp_path / "plan"))
     assert result.returncode == 0, result.stderr
@@ -291,9 +297,9 @@ def test_place_prints_the_best_placements_and_plan_uses_the_chosen_one(tmp_path)
     assert placement["offset_mm"] == pytest.approx(chosen["offset_mm"], abs=1e-3)
 
 
-def test_experiment_fig9_and_fig10_reproduce_the_papers_flat_plate_findings(tmp_path):
+def test_experiment_fig9_and_fig10_reproduce_the_papers_flat_plate_findings(tmp_path, capfd):
     for name in ("fig9", "fig10"):
-        result = run("experiment", name, "--resolution", "320x256", "--quiet",
+        result = run_here(capfd, "experiment", name, "--resolution", "320x256", "--quiet",
                      "--out", str(tmp_path))
         assert result.returncode == 0, result.stderr
         assert (tmp_path / f"{name}.png").stat().st_size > 10_000
@@ -314,8 +320,8 @@ def test_experiment_fig9_and_fig10_reproduce_the_papers_flat_plate_findings(tmp_
     assert closer["std_mm"] < 0.9 * one["std_mm"] and closer["standoff_mm"] < 600
 
 
-def test_experiment_table1_runs_to_the_set_point_beside_the_papers_rows(tmp_path):
-    result = run("experiment", "table1", "--resolution", "320x256", "--out", str(tmp_path))
+def test_experiment_table1_runs_to_the_set_point_beside_the_papers_rows(tmp_path, capfd):
+    result = run_here(capfd, "experiment", "table1", "--resolution", "320x256", "--out", str(tmp_path))
     assert result.returncode == 0, result.stderr
     assert "k=0:" in result.stderr  # the progress lines
     lines = (tmp_path / "table1.csv").read_text().splitlines()

@@ -139,11 +139,14 @@ def test_a_bug_still_shows_its_traceback_and_exits_1(monkeypatch, capsys):
         main(["parts"])
 
 
-def test_a_plan_stopped_or_killed_midway_leaves_no_output_that_looks_finished(tmp_path):
+def test_a_plan_stopped_or_killed_midway_leaves_no_output_that_looks_finished(tmp_path, capfd):
+    from tests.test_cli import run_here
+
     out = tmp_path / "run"
-    command = [sys.executable, "-m", "core", "plan", "two_tone_plate", "--resolution",
-               "160x128", "--max-iter", "2", "--out", str(out)]
-    done = subprocess.run(command, cwd=ROOT, capture_output=True, text=True, timeout=300)
+    plan = ["plan", "two_tone_plate", "--resolution", "160x128", "--max-iter", "2", "--out",
+            str(out)]
+    command = [sys.executable, "-m", "core", *plan]
+    done = run_here(capfd, *plan)  # the finished run the stopped ones must not spoil
     assert done.returncode == 0, done.stderr
     finished = sorted(p.name for p in out.iterdir())
     assert "report.json" in finished and not [n for n in finished if n.startswith(".")]

@@ -11,14 +11,14 @@ from tests.load import Sampler, run_class
 
 @pytest.fixture(scope="module")
 def class_of_four():
-    # at 320 x 256 (picked on the Sensor page): seeds 0, 0 and 3 plan to the end; a fourth
-    # student runs their own plan (seed 5) and closes the browser 3 s later; their session
-    # is dropped 5 s after that. The browsers draw no 3D (software WebGL would take the two
-    # cores from the server whose sessions are under test; the server sends the same figures)
-    with app_server(options=("--server.disconnectedSessionTTL", "5")) as url:
+    # a server started at 320 x 256: seeds 0, 0 and 3 plan to the end; a fourth student runs
+    # their own plan (seed 5) and closes the browser 3 s later; their session is dropped 5 s
+    # after that. The browsers draw no 3D (software WebGL would take the two cores from the
+    # server whose sessions are under test; the server sends the same figures)
+    with app_server(options=("--server.disconnectedSessionTTL", "5"),
+                    resolution="320x256") as url:
         with Sampler(SERVER_PIDS[url]) as memory:
-            rows = run_class(url, [0, 0, 3], timeout_s=500, leavers=[(5, 3.0)],
-                             resolution="320x256", webgl=False)
+            rows = run_class(url, [0, 0, 3], timeout_s=500, leavers=[(5, 3.0)], webgl=False)
         print("class of four:", rows, f"peak {memory.peak_mb:.0f} MB, browsers "
               f"{memory.browser_cpu_s:.0f} CPU s")
         with browser_page(webgl=False) as page:  # a fifth visitor, until the planner is idle again

@@ -129,10 +129,11 @@ def test_an_unknown_part_is_refused_before_any_point_is_made():
         sweep.sweep_points(["two_tone_plate", "no_such_part"], {})
 
 
-def test_an_unreachable_scheduler_is_one_error_line():
-    result = subprocess.run([sys.executable, "-m", "core", "sweep", "step_block", "--grid",
-                             "loop.w=1", "--scheduler", "tcp://127.0.0.1:9"], cwd=ROOT,
-                            capture_output=True, text=True, timeout=120)
+def test_an_unreachable_scheduler_is_one_error_line(capfd):
+    from tests.test_cli import run_here
+
+    result = run_here(capfd, "sweep", "step_block", "--grid", "loop.w=1", "--scheduler",
+                      "tcp://127.0.0.1:9")
     lines = result.stderr.strip().splitlines()
     assert result.returncode == 2, result.stderr
     assert len(lines) == 1 and lines[0].startswith("error: no Dask scheduler answers")

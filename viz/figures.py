@@ -9,6 +9,11 @@ import numpy as np
 import plotly.graph_objects as go
 
 MAX_BROWSER_TRIANGLES = 200_000  # beyond this the figure JSON grows past ~10 MB
+# points drawn in one 3D cloud: a browser without a GPU (software WebGL) takes seconds for
+# each 10,000 more, and the page's bytes grow with them; 40,000 evenly spread points fill
+# a 560-pixel figure of a part
+MAX_BROWSER_POINTS = 40_000
+MAX_MAP_POINTS = 60_000  # the error map's coloured points, its one cloud, on a taller figure
 
 
 PATCH_COLOURS = ("#8fa8c8", "#e3a66b", "#8cc084", "#c98bb9", "#d9cf6a", "#7fc4c4", "#c97f7f",
@@ -91,14 +96,26 @@ def _line_trace(points, colour: str, name: str, width: float = 3, dash: str = "s
                         hoverinfo="skip", showlegend=legend)
 
 
-def points_trace(points, colour="#37474f", name: str = "Pc (measured)", max_points: int = 80_000,
-                 size: float = 1.2, **marker) -> go.Scatter3d:
-    """A point cloud (n, 3) mm as markers, evenly decimated to ``max_points`` for the browser."""
+def _stride(n: int, max_points: int) -> int:
+    return max(1, int(np.ceil(n / max_points)))
+
+
+def drawn(n: int, max_points: int = MAX_BROWSER_POINTS) -> int:
+    """How many of ``n`` points :func:`points_trace` draws (every k-th, at most ``max_points``)."""
+    return len(range(0, n, _stride(n, max_points)))
+
+
+def points_trace(points, colour="#37474f", name: str = "Pc (measured)",
+                 max_points: int = MAX_BROWSER_POINTS, size: float = 1.2,
+                 **marker) -> go.Scatter3d:
+    """A point cloud (n, 3) mm as markers, evenly decimated to ``max_points`` for the browser
+    and sent as float32 (0.1 µm at a metre: finer than any pixel), half the bytes of float64."""
     points = np.asarray(points, float)
-    step = max(1, int(np.ceil(len(points) / max_points)))
-    p = points[::step]
+    step = _stride(len(points), max_points)
+    p = points[::step].astype(np.float32)
     if not isinstance(colour, str):
         colour = np.asarray(colour)[::step]
+        colour = colour.astype(np.float32) if colour.dtype.kind == "f" else colour
     return go.Scatter3d(x=p[:, 0], y=p[:, 1], z=p[:, 2], mode="markers", name=name,
                         marker={"size": size, "color": colour, **marker}, hoverinfo="skip")
 
@@ -240,7 +257,7 @@ def preview_figure(mesh, scan, fov_mm) -> go.Figure:
 
 
 def error_map_figure(mesh, emap, tolerance_mm: float, colours: str = "scale",
-                     worst=None, max_points: int = 150_000) -> go.Figure:
+                     worst=None, max_points: int = MAX_MAP_POINTS) -> go.Figure:
     """E (Eqn 2.16) in 3D: M in grey where there is no data, each point coloured by its
     deviation over ±2 tolerances (RdBu, red proud), Go/No-Go or ISO 14253-1's decision
     (``colours`` as ``map.colours``), worst spots labelled. mm."""
