@@ -281,7 +281,7 @@ def load_isolated(data: bytes, *, timeout_s: float = 60.0, max_triangles: int | 
 
     For a server that loads files users send it: parsing and repairing a hostile or huge mesh
     then cannot stall the server or take its memory with it. The child is forked from a
-    small clean server process (multiprocessing's ``forkserver``), not from the caller.
+    small clean server process (:mod:`core.forkserver`), not from the caller.
 
     Parameters
     ----------
@@ -301,11 +301,10 @@ def load_isolated(data: bytes, *, timeout_s: float = 60.0, max_triangles: int | 
         What :func:`load_part` raises, a load that took longer than ``timeout_s``, or a
         child that died (out of memory, say).
     """
-    import multiprocessing
+    from core import forkserver
 
     label = kwargs.get("name") or "the file"
-    context = multiprocessing.get_context("forkserver")
-    context.set_forkserver_preload(["core.part"])  # children start with the readers loaded
+    context = forkserver.context()  # children start with the readers loaded
     ours, theirs = context.Pipe(duplex=False)
     child = context.Process(target=_load_in_child,
                             args=(theirs, data, {**kwargs, "max_triangles": max_triangles}),

@@ -3,7 +3,9 @@
 A finished plan (:class:`~core.loop.FeedbackLoop` run to the switch K and slimmed) is named
 by everything that made it: the code and sample data (:func:`fingerprint`), the part's mesh
 and placement, the settings and the seed. A file is written under a temporary name and then
-renamed, so a plan killed half-way leaves nothing that looks finished.
+renamed, so a plan killed half-way leaves nothing that looks finished. The folder is bounded
+(:func:`prune`): plans of other code or libraries go, and the least recently used beyond
+:data:`MAX_BYTES`.
 
     .venv/bin/python -m core.plan_cache      # the sample parts at the app's starting settings
 """
@@ -26,6 +28,7 @@ from core.errors import InputError
 ROOT = Path(__file__).resolve().parent.parent
 FOLDER = ROOT / "out" / "plans"  # the app's cache of finished plans
 START_RESOLUTION = "640x512"  # the app's camera (the command line's default is 1280x1024)
+MAX_BYTES = 2 ** 30  # the folder's plans, newest read or written first (each 10-25 MB)
 
 
 def app_defaults(environ=os.environ) -> dict:
@@ -91,7 +94,24 @@ def plan_name(part, values: dict, seed: int) -> str:
     digest.update(np.ascontiguousarray(part.mesh.faces, np.int64).tobytes())
     digest.update(np.round(part.placement, 9).tobytes())
     digest.update(repr((sorted(values.items()), int(seed))).encode())
-    return f"{part.name}-{digest.hexdigest()[:16]}.pkl"
+    return f"{part.name}-{fingerprint()[:10]}-{digest.hexdigest()[:16]}.pkl"
+
+
+def prune(folder: Path, max_bytes: int = MAX_BYTES) -> list[Path]:
+    """Delete the plans in ``folder`` that cannot be read again (made by other code or other
+    libraries: another :func:`fingerprint` in the name) and, of the rest, the least recently
+    used beyond ``max_bytes`` in all; the deleted files, in that order."""
+    current = f"-{fingerprint()[:10]}-"
+    plans = sorted(Path(folder).glob("*.pkl"), key=lambda p: p.stat().st_mtime, reverse=True)
+    stale = [p for p in plans if current not in p.name]
+    kept, total = [], 0
+    for path in (p for p in plans if current in p.name):
+        total += path.stat().st_size
+        kept.append((path, total))
+    gone = stale + [path for path, running in kept[1:] if running > max_bytes]
+    for path in gone:
+        path.unlink(missing_ok=True)
+    return gone
 
 
 def write_atomic(path: Path, data: bytes) -> None:
@@ -117,7 +137,9 @@ def finished(part, world, values: dict, seed: int = 0, folder: Path | None = FOL
     path = None if folder is None else Path(folder) / plan_name(part, values, seed)
     if path is not None and path.is_file():
         try:
-            return pickle.loads(path.read_bytes())
+            loop = pickle.loads(path.read_bytes())
+            os.utime(path)  # used now: the last to be pruned
+            return loop
         except Exception:  # a file of another library version, say: plan it again
             path.unlink(missing_ok=True)
     loop = FeedbackLoop(part, world, dict(values), seed=seed)
@@ -125,6 +147,7 @@ def finished(part, world, values: dict, seed: int = 0, folder: Path | None = FOL
     loop.slim()
     if path is not None:
         write_atomic(path, pickle.dumps(loop, protocol=pickle.HIGHEST_PROTOCOL))
+        prune(path.parent)
     return loop
 
 

@@ -227,38 +227,21 @@ def dask_client(workers: int | None = None, scheduler: str | None = None):
             yield client
         return
     import dask
+    from distributed.utils import get_mp_context
+
+    from core import forkserver
 
     # a point whose worker dies (killed, out of memory) is recorded as failed at once rather
     # than tried again on the next worker, which it might take down too; workers are forked
-    # from a server process that has imported the planner once (see _forkserver)
+    # from a server process that has imported the planner once (core.forkserver)
     with dask.config.set({"distributed.scheduler.allowed-failures": 0,
                           "distributed.worker.multiprocessing-method": "forkserver"}):
-        _forkserver()
+        get_mp_context()  # Dask sets its own preload list the first time: ours replaces it
+        forkserver.context()
         with LocalCluster(n_workers=workers or default_workers(), threads_per_worker=1,
                           processes=True, dashboard_address=":0",
                           silence_logs=logging.ERROR) as cluster, Client(cluster) as client:
             yield client
-
-
-# what a sweep point imports: the worker processes are forked from a process that has
-# imported these once (the compiled formulas built, the libraries loaded), instead of each
-# new process spending 3-5 s importing them itself
-WORKER_PRELOAD = ("distributed", "core.sweep", "core.report", "core.samples", "core.export")
-
-
-def _forkserver() -> None:
-    """Have multiprocessing's fork server import :data:`WORKER_PRELOAD` when it starts.
-
-    The fork server is one clean process per planner process, started by the first
-    LocalCluster and kept for the next (a server's later sweeps start at once). Dask sets
-    its own preload list the first time it makes its context; ours replaces it after that.
-    A server that is already running keeps what it has imported."""
-    import multiprocessing
-
-    from distributed.utils import get_mp_context
-
-    get_mp_context()
-    multiprocessing.get_context("forkserver").set_forkserver_preload(list(WORKER_PRELOAD))
 
 
 def default_workers(points: int | None = None) -> int:

@@ -118,8 +118,9 @@ def test_a_slim_plan_keeps_a_fifth_of_the_arrays_and_steps_on_exactly_as_before(
 def test_a_finished_plan_is_written_once_and_read_back_the_same(plate, tmp_path,
                                                                 monkeypatch):
     values = {**QUICK, "loop.max_iter": 0}
+    (tmp_path / "plate-0123456789-0000000000000000.pkl").write_bytes(b"of other code")
     first = plan_cache.finished(*plate, values, 0, tmp_path)
-    (path,) = tmp_path.glob("*.pkl")
+    (path,) = tmp_path.glob("*.pkl")  # written, and the plan of other code deleted
     assert not list(tmp_path.glob(".*"))  # no temporary file is left
     monkeypatch.setattr("core.loop.FeedbackLoop.run", lambda self: pytest.fail("planned again"))
     second = plan_cache.finished(*plate, values, 0, tmp_path)
@@ -138,6 +139,23 @@ def test_a_finished_plan_is_written_once_and_read_back_the_same(plate, tmp_path,
         monkeypatch.undo()
         plan_cache.fingerprint.cache_clear()
     assert plan_cache.plan_name(plate[0], values, 0) == path.name
+
+
+def test_the_plan_folder_drops_plans_of_other_code_and_the_least_recently_used(tmp_path):
+    import os
+
+    current = [tmp_path / f"pillar-{plan_cache.fingerprint()[:10]}-{k:016x}.pkl"
+               for k in range(4)]
+    stale = [tmp_path / "pillar-0070f2af838ca2e8.pkl",  # named before names held the code's
+             tmp_path / "pillar-0123456789-0000000000000000.pkl"]  # of other code
+    for age, path in enumerate(current + stale):  # current[0] the newest
+        path.write_bytes(b"x" * 1000)
+        os.utime(path, (1e9 - age, 1e9 - age))
+    (tmp_path / "notes.txt").write_text("not a plan")
+    gone = plan_cache.prune(tmp_path, max_bytes=2500)
+    assert sorted(gone) == sorted(stale + current[2:])  # 2,000 bytes kept, newest first
+    assert sorted(tmp_path.iterdir()) == sorted([*current[:2], tmp_path / "notes.txt"])
+    assert plan_cache.prune(tmp_path, max_bytes=10) == [current[1]]  # the newest always stays
 
 
 def test_the_pages_memo_keeps_the_last_few_results_of_each_plan():
