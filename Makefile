@@ -7,7 +7,8 @@ PY := $(VENV)/bin/python
 STAMP := $(VENV)/.requirements-installed
 PORT ?= 8501
 RUN_PACKAGES := libusb-1.0-0
-TEST_PACKAGES := libusb-1.0-0 chromium
+# chromium for the browser tests; Mesa's EGL and llvmpipe for their software WebGL
+TEST_PACKAGES := libusb-1.0-0 chromium libegl-mesa0 libgl1-mesa-dri
 SUDO := $(shell [ "$$(id -u)" = 0 ] || echo sudo)
 
 .PHONY: run test setup-run setup-test bench samples clean

@@ -19,9 +19,11 @@ from PIL import Image
 ROOT = Path(__file__).resolve().parent.parent
 CHROMIUM = "/usr/bin/chromium"
 SHOTS = ROOT / "out" / "screenshots"
+# WebGL on Mesa's llvmpipe through ANGLE (libgl1-mesa-dri, which `make test` installs): the
+# same pictures as Chromium's own SwiftShader for about 40 % less CPU (RESULTS.md)
 LAUNCH_ARGS = ["--no-sandbox", "--disable-background-networking", "--disable-component-update",
-               "--disable-sync", "--no-first-run", "--enable-unsafe-swiftshader",
-               "--use-angle=swiftshader"]
+               "--disable-sync", "--no-first-run", "--use-angle=gl-egl",
+               "--ignore-gpu-blocklist", "--enable-gpu"]
 
 
 SERVER_PIDS: dict[str, int] = {}  # url -> the app server's process, for memory readings

@@ -17,10 +17,10 @@ ROOT = Path(__file__).resolve().parent.parent
 def run(*args):
     """``python -m core *args`` in a process of its own: the real process, its exit code, its
     signals and everything its libraries print. Each pays 2-5 s of imports and of loading
-    the compiled kernels, so the suite keeps these to the checks of the process itself: one
-    run of each working command that is also run here (a second process gives the same
-    report), the refusals of ``test_bad_input_exits_2_with_one_error_line``, the files no
-    library can read, a quiet plan's empty stderr, and the runs that are killed."""
+    the compiled kernels, so the suite keeps these to the checks of the process itself: a
+    plan and a scan each run here too (a second process gives the same report), a refusal
+    with every library loaded and argparse's own, the files no library can read, a quiet
+    plan's empty stderr, a sweep's worker processes, and the runs that are killed."""
     return subprocess.run([sys.executable, "-m", "core", *args], cwd=ROOT, capture_output=True,
                           text=True, timeout=120)
 
@@ -59,16 +59,16 @@ def test_part_reports_size_and_repairs_as_json(capfd):
     assert summary["bbox_mm"] == pytest.approx([240, 240, 65], abs=0.01)
 
 
-@pytest.mark.parametrize("args, message", [
-    (("part", "no_such_part"), "neither a sample part"),
-    (("part", "missing.stl"), "no such file"),
-    (("part", "pillar", "--units", "ft"), "invalid choice"),
-    (("part", "pillar", "--units", "m"), "sample part pillar is in mm"),
-    (("explode",), "invalid choice"),
-    ((), "required"),
+@pytest.mark.parametrize("args, message, process", [
+    (("part", "no_such_part"), "neither a sample part", True),  # with every library loaded
+    (("part", "missing.stl"), "no such file", False),
+    (("part", "pillar", "--units", "ft"), "invalid choice", False),
+    (("part", "pillar", "--units", "m"), "sample part pillar is in mm", False),
+    (("explode",), "invalid choice", False),
+    ((), "required", True),  # argparse's own refusal
 ])
-def test_bad_input_exits_2_with_one_error_line(args, message):
-    result = run(*args)
+def test_bad_input_exits_2_with_one_error_line(args, message, process, capfd):
+    result = run(*args) if process else run_here(capfd, *args)
     assert result.returncode == 2
     assert result.stdout == ""
     lines = result.stderr.strip().splitlines()
