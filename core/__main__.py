@@ -9,6 +9,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import shutil
 import signal
 import sys
 from pathlib import Path
@@ -273,6 +274,10 @@ def _error(text: str) -> None:
     _say(("\n" if _OPEN_LINE[0] else "") + f"error: {text}")
 
 
+INTERRUPTED = ("interrupted; the output folder holds no part of this run (a finished run "
+               "writes its summary file last)")
+
+
 def _sweep(args) -> None:
     import time
 
@@ -300,9 +305,13 @@ def _sweep(args) -> None:
             f"{row['time_s'] or 0:.1f} s")
 
     start = time.perf_counter()
-    with sweep.dask_client(workers, args.scheduler) as client:  # an unreachable one: exit 2
-        say(f"sweep: {len(points)} point(s) on {where} ...")
-        rows = sweep.run_sweep(points, progress=progress, client=client)
+    previous = signal.signal(signal.SIGTERM, _raise_interrupt)  # the cluster closes on the way
+    try:
+        with sweep.dask_client(workers, args.scheduler) as client:  # unreachable: exit 2
+            say(f"sweep: {len(points)} point(s) on {where} ...")
+            rows = sweep.run_sweep(points, progress=progress, client=client)
+    finally:
+        signal.signal(signal.SIGTERM, previous)
     wall = time.perf_counter() - start
     meta = {"parts": args.parts, "seed": args.seed, "scheduler": where, "wall_s": round(wall, 3),
             "grid": {k: [settings.format_value(v) for v in vs] for k, vs in grid.items()},
@@ -507,7 +516,22 @@ def _run(args) -> None:
 
 
 def _interrupted(signum, frame):
-    raise KeyboardInterrupt  # SIGTERM as Ctrl-C: the staged output is cleaned up on the way
+    """SIGTERM: remove the run's staged output and leave at once, with the one ``error:``
+    line and exit 2.
+
+    Raising KeyboardInterrupt instead, as Ctrl-C does, can land in a finaliser of the
+    compiler's, where it is swallowed and leaves a lock held: a plan stopped while it loaded
+    its compiled kernels waited on that lock for good. Nothing is unwound here, so nothing
+    waits; the line is written straight to the file descriptor."""
+    export = sys.modules.get("core.export")
+    for folder in list(getattr(export, "STAGING", ())):
+        shutil.rmtree(folder, ignore_errors=True)
+    os.write(2, (("\n" if _OPEN_LINE[0] else "") + f"error: {INTERRUPTED}\n").encode())
+    os._exit(2)
+
+
+def _raise_interrupt(signum, frame):
+    raise KeyboardInterrupt  # SIGTERM during a sweep: its Dask cluster is closed on the way
 
 
 def main(argv=None) -> int:
@@ -521,8 +545,7 @@ def main(argv=None) -> int:
         _error(str(exc))
         return 2
     except KeyboardInterrupt:
-        _error("interrupted; the output folder holds no part of this run (a finished run "
-               "writes its summary file last)")
+        _error(INTERRUPTED)
         return 2
     except OSError as exc:
         if exc.filename is None:

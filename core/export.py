@@ -141,6 +141,9 @@ def scan_summary(scan: Scan) -> dict:
     }
 
 
+STAGING: set[Path] = set()  # the staging folders of runs under way (a SIGTERM removes them)
+
+
 @contextlib.contextmanager
 def staged(out: str | Path, last: str):
     """A hidden staging folder beside ``out`` to write a run's files into; on leaving, they
@@ -160,6 +163,7 @@ def staged(out: str | Path, last: str):
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     folder = Path(tempfile.mkdtemp(prefix=".partial-", dir=out))
+    STAGING.add(folder)
     try:
         yield folder
         names = sorted(p.name for p in folder.iterdir() if p.name != last)
@@ -170,6 +174,7 @@ def staged(out: str | Path, last: str):
             os.replace(folder / name, out / name)
     finally:
         shutil.rmtree(folder, ignore_errors=True)
+        STAGING.discard(folder)
 
 
 def write_scan(out_dir: str | Path, scan: Scan, extra: dict | None = None) -> dict:
