@@ -13,10 +13,11 @@ SUDO := $(shell [ "$$(id -u)" = 0 ] || echo sudo)
 
 .PHONY: run test setup-run setup-test bench samples clean
 
-# the sample parts' finished plans are computed once (out/plans) before the app starts
+# the sample parts' finished plans are computed once (out/plans) before the app starts; the
+# server's threads share two malloc arenas (core/memory.py: less memory held by idle sessions)
 run: setup-run
 	$(PY) -m core.plan_cache
-	$(VENV)/bin/streamlit run app.py --server.headless true --server.port $(PORT) \
+	MALLOC_ARENA_MAX=2 $(VENV)/bin/streamlit run app.py --server.headless true --server.port $(PORT) \
 		--browser.gatherUsageStats false
 
 # two workers (pytest-xdist), a test file each at a time: a file's shared fixtures (a server,

@@ -17,7 +17,7 @@ import weakref
 import numpy as np
 import streamlit as st
 
-from core import plan_cache, settings
+from core import memory, plan_cache, settings
 from core.errors import InputError
 from core.gate import Gate
 from core.loop import FeedbackLoop
@@ -186,7 +186,8 @@ def planner_gate() -> Gate:
 
 
 def gated(work):
-    """``work()`` once the planner gate lets this session in; meanwhile its place in line."""
+    """``work()`` once the planner gate lets this session in; meanwhile its place in line.
+    The memory the work freed is handed back to the system (:func:`core.memory.trim`)."""
     box = st.empty()
 
     def waiting(place, running):
@@ -195,7 +196,10 @@ def gated(work):
 
     with planner_gate().hold(waiting):
         box.empty()
-        return work()
+        try:
+            return work()
+        finally:
+            memory.trim()  # what the work freed goes back to the system, not to the heap
 
 
 def server_status() -> str:

@@ -5,7 +5,7 @@ on the arm."""
 import pandas as pd
 import streamlit as st
 
-from core import settings
+from core import memory, settings
 from core.errors import InputError
 from core.export import TABLE1_COLUMNS
 from core.loop import FeedbackLoop
@@ -57,8 +57,12 @@ title = loop.robot.title  # the arm this plan was made for
 try:
     if buttons[1].button("Next iteration", disabled=not open_switch, key="step"):
         with st.status(f"Iteration k = {len(loop.records)}: Γ, Λ, g_k ...") as status:
-            record = common.gated(loop.step)
-            loop.slim()  # the session keeps what the pages show
+            def step():
+                record = loop.step()
+                loop.slim()  # the session keeps what the pages show
+                return record
+
+            record = common.gated(step)
             status.update(label=f"k = {record.k}: Q = {record.q:.4f}", state="complete")
     if buttons[2].button("Run to convergence", disabled=not open_switch, key="run"):
         known = (common.finished_if_known(st.session_state.get("loop_key"))
@@ -181,3 +185,4 @@ else:
 cloud_points = 0 if cloud is None else len(cloud)
 st.caption(f"Pc at k = {k}: {cloud_points:,} points (the 3D view shows at most "
            f"{MAX_BROWSER_POINTS:,}, evenly spread).")
+memory.trim()  # what building this page's figures freed goes back to the system (~0.1 s)

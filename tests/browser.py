@@ -50,7 +50,7 @@ def app_server(timeout_s: float = 90.0, warm_up: str = "none", options=(),
          "--browser.gatherUsageStats", "false", "--server.fileWatcherType", "none",
          *options],
         cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, start_new_session=True,
-        env={**os.environ, "PLANNER_WARM_UP": warm_up,
+        env={**os.environ, "MALLOC_ARENA_MAX": "2", "PLANNER_WARM_UP": warm_up,  # as make run
              **({"PLANNER_RESOLUTION": resolution} if resolution else {})})
     url = f"http://127.0.0.1:{port}"
     SERVER_PIDS[url] = proc.pid

@@ -1,0 +1,42 @@
+"""Giving freed memory back to the system after heavy work.
+
+A plan allocates and frees hundreds of MB of arrays (every scan's frames, Λ's matches). On
+glibc, memory freed in a threaded server (Streamlit runs each session's script in a thread
+of its own, so in many malloc arenas) mostly stays with the process: the server's resident
+memory after a class had planned stayed at its peak, about 195 MB per idle session over
+what it held before. :func:`trim` hands the free pages back (glibc's ``malloc_trim``), so
+what stays resident is what is still in use. ``make run`` also starts the server with
+``MALLOC_ARENA_MAX=2``, so that its threads share two arenas and less free memory is spread
+over them to begin with.
+
+>>> trim() in (True, False)
+True
+"""
+
+from __future__ import annotations
+
+import ctypes
+import ctypes.util
+import functools
+import gc
+
+
+@functools.cache
+def _libc():
+    name = ctypes.util.find_library("c")
+    try:
+        libc = ctypes.CDLL(name) if name else None
+    except OSError:
+        return None
+    return libc if libc is not None and hasattr(libc, "malloc_trim") else None
+
+
+def trim() -> bool:
+    """Collect Python's garbage, then return the allocator's free pages to the system.
+
+    Returns True if the C library gave memory back, False if it had none to give or is not
+    glibc (there it does nothing)."""
+    gc.collect()
+    libc = _libc()
+    return bool(libc.malloc_trim(0)) if libc is not None else False
+
