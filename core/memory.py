@@ -39,4 +39,3 @@ def trim() -> bool:
     gc.collect()
     libc = _libc()
     return bool(libc.malloc_trim(0)) if libc is not None else False
-
