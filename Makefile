@@ -17,8 +17,8 @@ SUDO := $(shell [ "$$(id -u)" = 0 ] || echo sudo)
 # server's threads share two malloc arenas (core/memory.py: less memory held by idle sessions)
 run: setup-run
 	$(PY) -m core.plan_cache
-	MALLOC_ARENA_MAX=2 $(VENV)/bin/streamlit run app.py --server.headless true --server.port $(PORT) \
-		--browser.gatherUsageStats false
+	MALLOC_ARENA_MAX=2 $(VENV)/bin/streamlit run app.py --server.headless true \
+		--server.port $(PORT) --browser.gatherUsageStats false
 
 # two workers (pytest-xdist), a test file each at a time: a file's shared fixtures (a server,
 # a class of students, a Dask cluster) stay in one process

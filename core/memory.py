@@ -23,12 +23,11 @@ import gc
 
 @functools.cache
 def _libc():
-    name = ctypes.util.find_library("c")
-    try:
-        libc = ctypes.CDLL(name) if name else None
+    try:  # with no library found, the process itself (which holds glibc's symbols if any)
+        libc = ctypes.CDLL(ctypes.util.find_library("c"))
     except OSError:
         return None
-    return libc if libc is not None and hasattr(libc, "malloc_trim") else None
+    return libc if hasattr(libc, "malloc_trim") else None
 
 
 def trim() -> bool:
