@@ -16,7 +16,9 @@ from __future__ import annotations
 
 import collections
 import contextlib
+import math
 import threading
+import time
 import typing
 
 
@@ -49,16 +51,19 @@ class Gate:
 
     @contextlib.contextmanager
     def hold(self, on_wait: typing.Callable[[int, int], None] | None = None,
-             poll_s: float = 1.0):
+             poll_s: float = 1.0, heartbeat_s: float = 15.0):
         """Wait for a slot (in turn), hold it for the ``with`` block, then free it.
 
-        ``on_wait(place, ahead_running)`` is called while waiting, at once and every
-        ``poll_s`` seconds or when the line moves: ``place`` 1 is next. If it raises (the
-        waiting user went away), the place in line is given up and the exception goes on.
+        ``on_wait(place, ahead_running)`` is called while waiting: at once, whenever the line
+        moves or the count running changes (looked at every ``poll_s`` seconds), and every
+        ``heartbeat_s`` seconds besides; ``place`` 1 is next. If it raises (the waiting user
+        went away), the place in line is given up and the exception goes on. (A page redraws
+        on each call: twenty students waiting should not redraw theirs every second.)
         """
         ticket = object()
         with self._changed:
             self._line.append(ticket)
+        said, said_at = None, -math.inf
         try:
             while True:
                 with self._changed:
@@ -67,9 +72,11 @@ class Gate:
                         self._running += 1
                         self._changed.notify_all()
                         break
-                    place = self._line.index(ticket) + 1
-                if on_wait is not None:
-                    on_wait(place, self._running)
+                    now = (self._line.index(ticket) + 1, self._running)
+                if on_wait is not None and (now != said
+                                            or time.monotonic() - said_at >= heartbeat_s):
+                    on_wait(*now)
+                    said, said_at = now, time.monotonic()
                 with self._changed:
                     if not (self._running < self.slots and self._line[0] is ticket):
                         self._changed.wait(poll_s)

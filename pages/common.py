@@ -238,12 +238,18 @@ def shared_key(part, source) -> tuple:
 def the_loop():
     """(loop, shared): the session's own plan, else the finished plan of the session's part
     and settings (computed once per server through the planner gate, or read from disk), so
-    every page opened straight from its URL shows real results."""
+    every page opened straight from its URL shows real results.
+
+    The shared plan is of the session's seed if the server has it, else of seed 0: a new
+    seed alone plans nothing (the student plans it with "Plan V0"), so a class typing their
+    seeds does not queue twenty whole plans that nobody asked for."""
     own = st.session_state.get("loop")
     if own is not None:
         return own, False
     part, world, key = current()
     wanted = (key, plan_settings(), seed())
+    if wanted not in _finished_keys():
+        wanted = (key, plan_settings(), 0)
     if wanted in _finished_keys():
         return finished_plan(key, part, world, *wanted[1:]), True
     with st.spinner(f"Planning {part.name} to the switch K (once; shared by every page)..."):
@@ -327,7 +333,7 @@ def stale(loop) -> list[str]:
     if loop.part.name != part.name or not np.allclose(loop.part.placement, part.placement):
         names.append("the part or its placement")
     if loop.seed != seed():
-        names.append("the seed")
+        names.append(f"the seed (the plan's is {loop.seed})")
     return names
 
 

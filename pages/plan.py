@@ -88,10 +88,11 @@ except InputError as exc:
     st.error(str(exc))
 
 if shared:
-    st.info(f"The finished plan of **{part.name}** with the current settings, computed once "
-            "and shared. Press **Plan V0 (f0)** to place V0 yourself and step the loop.")
+    st.info(f"The finished plan of **{part.name}** with the current settings and seed "
+            f"{loop.seed}, computed once and shared. Press **Plan V0 (f0)** to place V0 "
+            f"yourself (seed {common.seed()}) and step the loop.")
 changed = common.stale(loop)
-if changed:
+if changed and not shared:  # a shared plan has the current settings; its seed is said above
     st.warning("This plan was made before these changed: " + ", ".join(changed) + ". It is "
                "shown as it was made, with its own settings.")
     if st.button("Re-plan with the current settings", key="replan"):

@@ -48,6 +48,32 @@ def test_the_gate_lets_its_slots_in_at_once_and_the_rest_in_the_order_they_came(
     assert gate.running == 0 and gate.waiting == 0
 
 
+def test_a_waiter_hears_of_its_place_when_the_line_moves_not_at_every_look():
+    gate = Gate(slots=1)
+    release, heard = threading.Event(), {1: [], 2: []}
+
+    def holder():
+        with gate.hold():
+            release.wait(5)
+
+    def waiter(n):
+        with gate.hold(lambda place, running: heard[n].append((place, running)),
+                       poll_s=0.02, heartbeat_s=60):
+            time.sleep(0.3 if n == 1 else 0)
+
+    threads = [threading.Thread(target=holder)] + [
+        threading.Thread(target=waiter, args=(n,)) for n in (1, 2)]
+    for t in threads:
+        t.start()
+        time.sleep(0.05)
+    time.sleep(0.5)  # 25 looks each at an unchanged line
+    release.set()
+    for t in threads:
+        t.join(5)
+    assert heard[1] == [(1, 1)]  # next, behind the holder, until its turn
+    assert heard[2] == [(2, 1), (1, 1)]  # second; then next, behind the first waiter
+
+
 def test_a_waiter_that_goes_away_gives_up_its_place_and_the_line_moves_on():
     gate = Gate(slots=1)
     places, release = [], threading.Event()
