@@ -16,7 +16,8 @@ same): twenty software-WebGL contexts of the plan's 3D figures took over 20 GB o
 24 GB machine, which a class's own computers would each draw for themselves.
 
     .venv/bin/python benchmarks/bench_class.py [--sessions 20] [--resolution 640x512]
-                                               [--timeout 1200] [--webgl] [--out FILE]
+                                               [--timeout 1200] [--webgl] [--nice-browsers N]
+                                               [--out FILE]
 
 Writes benchmarks/class_results.json (unless ``--out -``) and prints the Markdown rows kept
 in RESULTS.md.
@@ -63,10 +64,16 @@ def main(argv=None):
     parser.add_argument("--webgl", action="store_true",
                         help="let the browsers draw the 3D figures (software WebGL: about "
                              "1 GB of memory per student on the same machine)")
+    parser.add_argument("--nice-browsers", type=int, default=0, metavar="N",
+                        help="run the browsers at niceness N (1-19): the server first on the "
+                             "shared cores, as with the browsers on the students' machines")
     parser.add_argument("--out", default=str(HERE / "class_results.json"))
     args = parser.parse_args(argv)
     if args.sessions < 1:
         print("error: --sessions must be at least 1", file=sys.stderr)
+        return 2
+    if not 0 <= args.nice_browsers <= 19:
+        print("error: --nice-browsers must be a niceness from 0 to 19", file=sys.stderr)
         return 2
     with app_server(warm_up="pillar") as url:
         warm_s = warm(url, args.timeout)
@@ -81,13 +88,14 @@ def main(argv=None):
             start = time.monotonic()
             rows = run_class(url, list(range(args.sessions)), timeout_s=args.timeout,
                              resolution=args.resolution, when_idle=when_idle,
-                             webgl=args.webgl)
+                             webgl=args.webgl, browsers_nice=args.nice_browsers)
             wall_s = time.monotonic() - start
     done = [r for r in rows if "wait_s" in r]
     waits = [r["wait_s"] for r in done]
     result = {
         "sessions": args.sessions, "resolution": args.resolution or "640x512 (the app's)",
-        "cores": os.cpu_count(), "webgl": args.webgl, "warm_up_s": round(warm_s, 1),
+        "cores": os.cpu_count(), "webgl": args.webgl, "browsers_nice": args.nice_browsers,
+        "warm_up_s": round(warm_s, 1),
         "wall_s": round(wall_s, 1),
         "finished": len(done),
         "converged": sum(bool(r.get("converged")) for r in done),

@@ -30,6 +30,7 @@ from core.planning.residual import THIN, thinned
 from core.robot import Reach
 from core.scanner import build_world_scene, measure
 from core.settings import need, setting
+from core.spool import Spooled
 from core.uncertainty import pose_sigma_mm
 
 ANCHORS = 120  # cones of candidate views the measurable surface is predicted from
@@ -42,26 +43,43 @@ class KeptScan:
     """What the loop keeps of a scan once Λ has fused it (:meth:`FeedbackLoop.slim`): the
     points Pc shows and Δ maps, their σ, and the verdicts g_k reads for holes.
 
+    The points and σ wait in a file of the spool folder (:mod:`core.spool`) and are read
+    back whole when asked for: a session keeps its plan for hours and reads them only when
+    a page draws Pc or maps Δ.
+
     Attributes
     ----------
     viewpoint : Viewpoint
     points : (n, 3) float32
-        The aligned points (mm, base frame).
+        The aligned points (mm, base frame), read from the spool.
     sigma_mm : (n,) float32
-        Each point's σ along its camera ray (mm; :attr:`core.scanner.Scan.sigma_mm`).
+        Each point's σ along its camera ray (mm; :attr:`core.scanner.Scan.sigma_mm`), read
+        from the spool.
     causes : (h, w) uint8
         The image processor's verdict per pixel.
     """
 
     viewpoint: object
-    points: np.ndarray
-    sigma_mm: np.ndarray
+    spooled: Spooled
     causes: np.ndarray
 
     @classmethod
     def of(cls, scan) -> "KeptScan":
-        return cls(scan.viewpoint, scan.points.astype(np.float32),
-                   scan.sigma_mm.astype(np.float32), scan.causes)
+        return cls(scan.viewpoint, Spooled.of(scan.points.astype(np.float32),
+                                              scan.sigma_mm.astype(np.float32)), scan.causes)
+
+    @property
+    def points(self) -> np.ndarray:
+        return self.spooled.read()[0]
+
+    @property
+    def sigma_mm(self) -> np.ndarray:
+        return self.spooled.read()[1]
+
+    @property
+    def n_points(self) -> int:
+        """n, without reading the points."""
+        return self.spooled.rows
 
 
 @dataclasses.dataclass(frozen=True)

@@ -5,6 +5,8 @@ runs to convergence and reads the metrics."""
 from __future__ import annotations
 
 import asyncio
+import concurrent.futures
+import os
 import threading
 import time
 
@@ -60,7 +62,7 @@ async def student(browser, url: str, seed: int, timeout_s: float, leave_after_s=
         row["first_page_s"] = time.monotonic() - start
         seed_box = page.get_by_role("spinbutton", name="Seed")
         await seed_box.fill(str(seed), timeout=wait_ms)
-        await seed_box.press("Enter")
+        await seed_box.press("Enter", timeout=wait_ms)
         await idle(page, timeout_s)
         asked = time.monotonic()
         await page.get_by_role("button", name="Plan V0 (f0)").click(timeout=wait_ms)
@@ -159,7 +161,8 @@ class Sampler:
 
 
 def run_class(url: str, seeds, timeout_s: float = 900.0, leavers=(),
-              resolution: str | None = None, when_idle=None, webgl: bool = True) -> list[dict]:
+              resolution: str | None = None, when_idle=None, webgl: bool = True,
+              browsers_nice: int = 0) -> list[dict]:
     """All students (one per seed, plus those of ``leavers``, (seed, after_s) pairs that leave
     mid-plan) at once in one headless Chromium, each in its own browser context (its own
     Streamlit session), at the app's resolution or ``resolution``; their rows in order.
@@ -169,7 +172,10 @@ def run_class(url: str, seeds, timeout_s: float = 900.0, leavers=(),
     idle, each with its plan) and the pages close. Failed students are then rows with an
     ``error`` rather than an exception. Without ``webgl`` the browser draws no 3D figures
     (the server sends them all the same): twenty software-WebGL contexts of plotly's 3D
-    figures take more memory than a 24 GB machine has beside the server."""
+    figures take more memory than a 24 GB machine has beside the server. With
+    ``browsers_nice`` the browsers run at that niceness (1-19): the server's threads come
+    first on the shared cores, as they would with the browsers on the students' own
+    machines."""
     from playwright.async_api import async_playwright
 
     async def main():
@@ -192,4 +198,12 @@ def run_class(url: str, seeds, timeout_s: float = 900.0, leavers=(),
             finally:
                 await browser.close()
 
-    return asyncio.run(main())
+    if not browsers_nice:
+        return asyncio.run(main())
+
+    def niced():  # Linux sets a thread's niceness; the browsers it starts inherit it
+        os.nice(browsers_nice)
+        return asyncio.run(main())
+
+    with concurrent.futures.ThreadPoolExecutor(1) as pool:
+        return pool.submit(niced).result()

@@ -1,11 +1,15 @@
-"""Freed memory goes back to the system after heavy work (core/memory.py)."""
+"""Freed memory goes back to the system after heavy work (core/memory.py); a plan's points
+wait in files between reads (core/spool.py)."""
 
+import gc
+import os
+import pickle
 import threading
 
 import numpy as np
 import psutil
 
-from core import memory
+from core import memory, spool
 
 
 def test_trim_returns_what_a_thread_freed_to_the_system():
@@ -29,3 +33,26 @@ def test_trim_returns_what_a_thread_freed_to_the_system():
     after = process.memory_info().rss - before
     assert after < 0.3 * held, (held / 1e6, after / 1e6)
     assert sum(a.nbytes for a in kept) == 40 * 100_000  # what is still in use stays
+
+
+def test_spooled_arrays_leave_memory_come_back_exactly_and_go_with_their_object():
+    points = np.random.default_rng(0).normal(size=(250_000, 3)).astype(np.float32)
+    sigma = np.linspace(0.01, 0.2, len(points), dtype=np.float32)
+    kept = spool.Spooled.of(points, sigma)
+    assert kept.path.stat().st_size > points.nbytes + sigma.nbytes  # all of it, on disk
+    assert kept.rows == 250_000 and kept.sizes == (points.nbytes, sigma.nbytes)
+    back_points, back_sigma = kept.read()
+    assert np.array_equal(back_points, points) and np.array_equal(back_sigma, sigma)
+    copy = pickle.loads(pickle.dumps(kept))  # the arrays travel, not the file's name
+    assert copy.path != kept.path and np.array_equal(copy.read()[0], points)
+    pid = os.fork()  # a forked child's garbage must not take the parent's file
+    if pid == 0:
+        del kept
+        gc.collect()
+        os._exit(0)
+    os.waitpid(pid, 0)
+    path = kept.path
+    assert path.is_file()
+    del kept
+    gc.collect()
+    assert not path.exists() and copy.path.is_file()

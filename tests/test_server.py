@@ -71,7 +71,9 @@ def test_a_waiter_hears_of_its_place_when_the_line_moves_not_at_every_look():
     for t in threads:
         t.join(5)
     assert heard[1] == [(1, 1)]  # next, behind the holder, until its turn
-    assert heard[2] == [(2, 1), (1, 1)]  # second; then next, behind the first waiter
+    # second; then next, behind the first waiter (and it may hear the moment between the
+    # holder leaving and the first waiter going in: second, none running)
+    assert heard[2] in ([(2, 1), (1, 1)], [(2, 1), (2, 0), (1, 1)])
 
 
 def test_a_waiter_that_goes_away_gives_up_its_place_and_the_line_moves_on():
@@ -130,10 +132,15 @@ def test_a_slim_plan_keeps_a_fifth_of_the_arrays_and_steps_on_exactly_as_before(
     slim.step()
     before = sum(a.nbytes for s in slim.scans for a in vars(s).values()
                  if isinstance(a, np.ndarray))
+    measured = [(s.points, s.sigma_mm) for s in slim.scans]
     slim.slim()
     after = sum(a.nbytes for s in slim.scans for a in vars(s).values()
-                if isinstance(a, np.ndarray))
-    assert all(isinstance(s, KeptScan) for s in slim.scans) and after < 0.3 * before
+                if isinstance(a, np.ndarray))  # the points and σ wait in the spool's files
+    assert all(isinstance(s, KeptScan) for s in slim.scans) and after < 0.1 * before
+    for s, (points, sigma) in zip(slim.scans, measured):
+        assert s.spooled.path.is_file() and s.n_points == len(points)
+        assert np.array_equal(s.points, points.astype(np.float32))
+        assert np.array_equal(s.sigma_mm, sigma.astype(np.float32))
     again = pickle.loads(pickle.dumps(slim))  # as the disk cache keeps it
     record = again.step()
     assert record.q == full.records[1].q and record.viewpoints == full.records[1].viewpoints
