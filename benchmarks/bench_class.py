@@ -78,7 +78,7 @@ def main(argv=None):
     with app_server(warm_up="pillar") as url:
         warm_s = warm(url, args.timeout)
         idle = {}
-        with Sampler(SERVER_PIDS[url]) as memory:
+        with Sampler(SERVER_PIDS[url], browsers_nice=args.nice_browsers) as memory:
             before_mb = memory.rss_mb()
 
             def when_idle():  # every student's page open, idle, with its plan
@@ -88,7 +88,7 @@ def main(argv=None):
             start = time.monotonic()
             rows = run_class(url, list(range(args.sessions)), timeout_s=args.timeout,
                              resolution=args.resolution, when_idle=when_idle,
-                             webgl=args.webgl, browsers_nice=args.nice_browsers)
+                             webgl=args.webgl)
             wall_s = time.monotonic() - start
     done = [r for r in rows if "wait_s" in r]
     waits = [r["wait_s"] for r in done]
@@ -109,6 +109,7 @@ def main(argv=None):
                           "idle_per_session": round((idle.get("rss_mb", float("nan"))
                                                      - before_mb) / args.sessions, 1)},
         "browser_cpu_s": round(memory.browser_cpu_s),
+        "server_cpu_s": round(memory.server_cpu_s),
         "rss_series": [(round(t), round(mb)) for t, mb in memory.samples[::5]],
         "students": [{k: (round(v, 1) if isinstance(v, float) else v) for k, v in r.items()}
                      for r in rows],
@@ -118,13 +119,13 @@ def main(argv=None):
     seeds_same = len({r["metrics"].get("Viewpoints") for r in done if "metrics" in r})
     print("| sessions | finished, converged | wait s (median / max) | first page s (median) | "
           "wall s | server RSS MB (before / peak / all idle) | idle per session MB | "
-          "browsers' CPU s |")
-    print("|---|---|---|---|---|---|---|---|")
+          "browsers' CPU s | server's CPU s |")
+    print("|---|---|---|---|---|---|---|---|---|")
     w, rss = result["wait_s"], result["server_rss_mb"]
     print(f"| {args.sessions} | {result['finished']}, {result['converged']} | {w['median']} / "
           f"{w['max']} | {result['first_page_s']['median']} | {result['wall_s']} | "
           f"{rss['before']} / {rss['peak']} / {rss['idle_all']} | {rss['idle_per_session']} | "
-          f"{result['browser_cpu_s']} |")
+          f"{result['browser_cpu_s']} | {result['server_cpu_s']} |")
     print(f"distinct view counts among the finished plans: {seeds_same}")
     return 0 if len(done) == args.sessions else 1
 

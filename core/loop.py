@@ -43,38 +43,40 @@ class KeptScan:
     """What the loop keeps of a scan once Λ has fused it (:meth:`FeedbackLoop.slim`): the
     points Pc shows and Δ maps, their σ, and the verdicts g_k reads for holes.
 
-    The points and σ wait in a file of the spool folder (:mod:`core.spool`) and are read
-    back whole when asked for: a session keeps its plan for hours and reads them only when
-    a page draws Pc or maps Δ.
+    The arrays wait in a file of the spool folder (:mod:`core.spool`), each read back whole
+    when asked for: a session keeps its plan for hours and reads them only when it steps, or
+    when a page draws Pc or maps Δ.
 
     Attributes
     ----------
     viewpoint : Viewpoint
     points : (n, 3) float32
-        The aligned points (mm, base frame), read from the spool.
+        The aligned points (mm, base frame).
     sigma_mm : (n,) float32
-        Each point's σ along its camera ray (mm; :attr:`core.scanner.Scan.sigma_mm`), read
-        from the spool.
+        Each point's σ along its camera ray (mm; :attr:`core.scanner.Scan.sigma_mm`).
     causes : (h, w) uint8
         The image processor's verdict per pixel.
     """
 
     viewpoint: object
     spooled: Spooled
-    causes: np.ndarray
 
     @classmethod
     def of(cls, scan) -> "KeptScan":
         return cls(scan.viewpoint, Spooled.of(scan.points.astype(np.float32),
-                                              scan.sigma_mm.astype(np.float32)), scan.causes)
+                                              scan.sigma_mm.astype(np.float32), scan.causes))
 
     @property
     def points(self) -> np.ndarray:
-        return self.spooled.read()[0]
+        return self.spooled.array(0)
 
     @property
     def sigma_mm(self) -> np.ndarray:
-        return self.spooled.read()[1]
+        return self.spooled.array(1)
+
+    @property
+    def causes(self) -> np.ndarray:
+        return self.spooled.array(2)
 
     @property
     def n_points(self) -> int:
@@ -291,7 +293,8 @@ class FeedbackLoop:
 
     def slim(self) -> None:
         """Keep of each scan only what later iterations and the pages read (:class:`KeptScan`,
-        about a fifth of a scan's arrays): a server with many plans holds them for hours.
+        about a fifth of a scan's arrays, in a spool file rather than in memory): a server
+        with many plans holds them for hours.
 
         Λ's fused surface is kept as it is, so stepping on gives the same results; what goes is
         each scan's normals, modulation, pixel indices, projector columns, images and the

@@ -12,6 +12,8 @@ themselves (a plan on disk, a plan sent to a worker), not the file's name.
 >>> points, sigma = kept.read()
 >>> points.shape, points.dtype, float(sigma.sum())
 ((2, 3), dtype('float32'), 2.0)
+>>> kept.array(1)
+array([1., 1.], dtype=float32)
 """
 
 from __future__ import annotations
@@ -51,30 +53,40 @@ def _remove_file(path: Path, pid: int) -> None:
 
 
 class Spooled:
-    """Arrays saved once to a file of the spool folder; :meth:`read` gives them back.
+    """Arrays saved once to a file of the spool folder; :meth:`read` gives them all back,
+    :meth:`array` one of them (read from its place in the file alone).
 
-    Build with :meth:`of`. ``sizes`` are the arrays' byte counts, ``rows`` the length of
-    the first one (e.g. the number of points), so neither needs a read.
+    Build with :meth:`of`. ``rows`` is the length of the first array (e.g. the number of
+    points) and ``sizes`` the arrays' byte counts, so neither needs a read.
     """
 
-    __slots__ = ("path", "rows", "sizes", "__weakref__")
+    __slots__ = ("path", "rows", "sizes", "_offsets", "__weakref__")
 
-    def __init__(self, path: Path, rows: int, sizes: tuple[int, ...]):
-        self.path, self.rows, self.sizes = path, rows, sizes
+    def __init__(self, path: Path, rows: int, sizes: tuple[int, ...], offsets: tuple[int, ...]):
+        self.path, self.rows, self.sizes, self._offsets = path, rows, sizes, offsets
 
     @classmethod
     def of(cls, *arrays: np.ndarray) -> "Spooled":
         """Save ``arrays`` (any shapes and dtypes, at least one) to a new file."""
         fd, name = tempfile.mkstemp(suffix=".npy", dir=folder())
+        offsets = []
         with os.fdopen(fd, "wb") as out:
             for a in arrays:
+                offsets.append(out.tell())
                 np.save(out, np.ascontiguousarray(a), allow_pickle=False)
-        spooled = cls(Path(name), len(arrays[0]), tuple(int(a.nbytes) for a in arrays))
+        spooled = cls(Path(name), len(arrays[0]), tuple(int(a.nbytes) for a in arrays),
+                      tuple(offsets))
         weakref.finalize(spooled, _remove_file, spooled.path, os.getpid())
         return spooled
 
+    def array(self, i: int) -> np.ndarray:
+        """The ``i``-th array as it was saved (a new copy in memory)."""
+        with open(self.path, "rb") as f:
+            f.seek(self._offsets[i])
+            return np.load(f, allow_pickle=False)
+
     def read(self) -> tuple[np.ndarray, ...]:
-        """The arrays as they were saved (new copies in memory each time)."""
+        """All the arrays as they were saved (new copies in memory)."""
         with open(self.path, "rb") as f:
             return tuple(np.load(f, allow_pickle=False) for _ in self.sizes)
 

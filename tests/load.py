@@ -5,7 +5,6 @@ runs to convergence and reads the metrics."""
 from __future__ import annotations
 
 import asyncio
-import concurrent.futures
 import os
 import threading
 import time
@@ -115,12 +114,19 @@ class Hold:
 
 
 class Sampler:
-    """The server's resident memory (MB) and the browsers' CPU seconds, sampled in a thread."""
+    """The server's resident memory (MB) and the browsers' CPU seconds, sampled in a thread;
+    the server's CPU seconds over the ``with`` block.
 
-    def __init__(self, server_pid: int, every_s: float = 1.0):
+    With ``browsers_nice`` (1-19) every thread of every browser process is set to that
+    niceness at each sample, so the server's threads come first on the shared cores, as
+    they would with the browsers on the students' own machines. (Chromium sets its own
+    threads' priorities, so a niceness inherited at launch does not hold.)"""
+
+    def __init__(self, server_pid: int, every_s: float = 1.0, browsers_nice: int = 0):
         self.server = psutil.Process(server_pid)
+        self.browsers_nice = browsers_nice
         self.samples: list[tuple[float, float]] = []  # (s since start, server RSS MB)
-        self.browser_cpu_s = 0.0
+        self.browser_cpu_s = self.server_cpu_s = 0.0
         self._stop = threading.Event()
         self._every = every_s
         self._start = time.monotonic()
@@ -142,11 +148,18 @@ class Sampler:
                 for p in self._browsers():
                     with_children = p.cpu_times()
                     self._seen[p.pid] = with_children.user + with_children.system
+                    if self.browsers_nice:
+                        _renice(p, self.browsers_nice)
             except psutil.Error:
                 pass
             self._stop.wait(self._every)
 
+    def _server_cpu_s(self) -> float:
+        times = self.server.cpu_times()
+        return times.user + times.system + times.children_user + times.children_system
+
     def __enter__(self):
+        self._server_start_s = self._server_cpu_s()
         self._thread.start()
         return self
 
@@ -154,15 +167,25 @@ class Sampler:
         self._stop.set()
         self._thread.join()
         self.browser_cpu_s = sum(self._seen.values())
+        self.server_cpu_s = self._server_cpu_s() - self._server_start_s
 
     @property
     def peak_mb(self) -> float:
         return max(r for _, r in self.samples)
 
 
+def _renice(process, niceness: int) -> None:
+    """Every thread of ``process`` at ``niceness`` (Linux gives each thread its own)."""
+    for thread in process.threads():
+        try:
+            if os.getpriority(os.PRIO_PROCESS, thread.id) != niceness:
+                os.setpriority(os.PRIO_PROCESS, thread.id, niceness)
+        except OSError:  # the thread has ended
+            pass
+
+
 def run_class(url: str, seeds, timeout_s: float = 900.0, leavers=(),
-              resolution: str | None = None, when_idle=None, webgl: bool = True,
-              browsers_nice: int = 0) -> list[dict]:
+              resolution: str | None = None, when_idle=None, webgl: bool = True) -> list[dict]:
     """All students (one per seed, plus those of ``leavers``, (seed, after_s) pairs that leave
     mid-plan) at once in one headless Chromium, each in its own browser context (its own
     Streamlit session), at the app's resolution or ``resolution``; their rows in order.
@@ -172,10 +195,7 @@ def run_class(url: str, seeds, timeout_s: float = 900.0, leavers=(),
     idle, each with its plan) and the pages close. Failed students are then rows with an
     ``error`` rather than an exception. Without ``webgl`` the browser draws no 3D figures
     (the server sends them all the same): twenty software-WebGL contexts of plotly's 3D
-    figures take more memory than a 24 GB machine has beside the server. With
-    ``browsers_nice`` the browsers run at that niceness (1-19): the server's threads come
-    first on the shared cores, as they would with the browsers on the students' own
-    machines."""
+    figures take more memory than a 24 GB machine has beside the server."""
     from playwright.async_api import async_playwright
 
     async def main():
@@ -198,12 +218,4 @@ def run_class(url: str, seeds, timeout_s: float = 900.0, leavers=(),
             finally:
                 await browser.close()
 
-    if not browsers_nice:
-        return asyncio.run(main())
-
-    def niced():  # Linux sets a thread's niceness; the browsers it starts inherit it
-        os.nice(browsers_nice)
-        return asyncio.run(main())
-
-    with concurrent.futures.ThreadPoolExecutor(1) as pool:
-        return pool.submit(niced).result()
+    return asyncio.run(main())

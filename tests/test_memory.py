@@ -43,6 +43,7 @@ def test_spooled_arrays_leave_memory_come_back_exactly_and_go_with_their_object(
     assert kept.rows == 250_000 and kept.sizes == (points.nbytes, sigma.nbytes)
     back_points, back_sigma = kept.read()
     assert np.array_equal(back_points, points) and np.array_equal(back_sigma, sigma)
+    assert np.array_equal(kept.array(1), sigma)  # one array, read from its place alone
     copy = pickle.loads(pickle.dumps(kept))  # the arrays travel, not the file's name
     assert copy.path != kept.path and np.array_equal(copy.read()[0], points)
     pid = os.fork()  # a forked child's garbage must not take the parent's file

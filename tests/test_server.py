@@ -123,7 +123,7 @@ def plate():
     return placed_in_cell(part, world, QUICK), world
 
 
-def test_a_slim_plan_keeps_a_fifth_of_the_arrays_and_steps_on_exactly_as_before(plate):
+def test_a_slim_plan_keeps_a_fifth_of_the_arrays_in_files_and_steps_on_exactly_as_before(plate):
     values = {**QUICK, "loop.q_tol": 1e-6, "loop.max_iter": 2}
     full = FeedbackLoop(*plate, values, seed=3)
     full.step()
@@ -132,15 +132,16 @@ def test_a_slim_plan_keeps_a_fifth_of_the_arrays_and_steps_on_exactly_as_before(
     slim.step()
     before = sum(a.nbytes for s in slim.scans for a in vars(s).values()
                  if isinstance(a, np.ndarray))
-    measured = [(s.points, s.sigma_mm) for s in slim.scans]
+    measured = [(s.points, s.sigma_mm, s.causes) for s in slim.scans]
     slim.slim()
-    after = sum(a.nbytes for s in slim.scans for a in vars(s).values()
-                if isinstance(a, np.ndarray))  # the points and σ wait in the spool's files
-    assert all(isinstance(s, KeptScan) for s in slim.scans) and after < 0.1 * before
-    for s, (points, sigma) in zip(slim.scans, measured):
+    spooled = sum(sum(s.spooled.sizes) for s in slim.scans)
+    assert all(isinstance(s, KeptScan) for s in slim.scans) and spooled < 0.3 * before
+    assert not any(isinstance(a, np.ndarray) for s in slim.scans for a in vars(s).values())
+    for s, (points, sigma, causes) in zip(slim.scans, measured):  # in the spool's files
         assert s.spooled.path.is_file() and s.n_points == len(points)
         assert np.array_equal(s.points, points.astype(np.float32))
         assert np.array_equal(s.sigma_mm, sigma.astype(np.float32))
+        assert np.array_equal(s.causes, causes)
     again = pickle.loads(pickle.dumps(slim))  # as the disk cache keeps it
     record = again.step()
     assert record.q == full.records[1].q and record.viewpoints == full.records[1].viewpoints
