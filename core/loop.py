@@ -78,10 +78,14 @@ class KeptScan:
     def causes(self) -> np.ndarray:
         return self.spooled.array(2)
 
-    @property
-    def n_points(self) -> int:
-        """n, without reading the points."""
-        return self.spooled.rows
+
+def _kept(scan):
+    """The scan as a :class:`KeptScan`; as it is where the spool folder cannot take it (a
+    full disk, say): memory then, but the plan goes on."""
+    try:
+        return KeptScan.of(scan)
+    except OSError:
+        return scan
 
 
 @dataclasses.dataclass(frozen=True)
@@ -300,7 +304,7 @@ class FeedbackLoop:
         each scan's normals, modulation, pixel indices, projector columns, images and the
         simulator's truth (the Sensor page scans its own view for those).
         """
-        kept = [s if isinstance(s, KeptScan) else KeptScan.of(s) for s in self.scans]
+        kept = [s if isinstance(s, KeptScan) else _kept(s) for s in self.scans]
         for old, new in zip(self.scans, kept):
             if old is not new and id(old) in self._fused:
                 self._fused[id(new)] = (new, self._fused.pop(id(old))[1])

@@ -1,8 +1,8 @@
 """Arrays kept in a file rather than in memory: what a server's idle sessions hold.
 
-A session keeps its plan for hours, but it reads its scans' points only when a page draws
-Pc or maps Δ. Between those reads the points wait in a file of the process's spool folder
-(the system's page cache holds it, not the server's heap). A :class:`Spooled` knows the
+A session keeps its plan for hours, but it reads its scans' points only when it steps or
+a page draws Pc or maps Δ. Between those reads they wait in a file of the process's spool
+folder (the system's page cache holds it, not the server's heap). A :class:`Spooled` knows the
 file and gives back exactly the arrays it was made from; the file goes when the object does,
 and the folder when the process ends. Pickling a :class:`Spooled` carries the arrays
 themselves (a plan on disk, a plan sent to a worker), not the file's name.

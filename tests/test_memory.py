@@ -5,11 +5,13 @@ import gc
 import os
 import pickle
 import threading
+import types
 
 import numpy as np
 import psutil
 
 from core import memory, spool
+from core.loop import KeptScan, _kept
 
 
 def test_trim_returns_what_a_thread_freed_to_the_system():
@@ -57,3 +59,16 @@ def test_spooled_arrays_leave_memory_come_back_exactly_and_go_with_their_object(
     del kept
     gc.collect()
     assert not path.exists() and copy.path.is_file()
+
+
+def test_a_scan_the_spool_cannot_take_stays_in_memory_and_the_plan_goes_on(monkeypatch):
+    scan = types.SimpleNamespace(viewpoint=None, points=np.ones((5, 3)), sigma_mm=np.ones(5),
+                                 causes=np.zeros((4, 4), np.uint8))
+    kept = _kept(scan)
+    assert isinstance(kept, KeptScan) and np.array_equal(kept.points, scan.points)
+
+    def full(*args, **kwargs):
+        raise OSError(28, "No space left on device")
+
+    monkeypatch.setattr(spool.tempfile, "mkstemp", full)
+    assert _kept(scan) is scan
