@@ -117,10 +117,11 @@ class Sampler:
     """The server's resident memory (MB) and the browsers' CPU seconds, sampled in a thread;
     the server's CPU seconds over the ``with`` block.
 
-    With ``browsers_nice`` (1-19) every thread of every browser process is set to that
-    niceness at each sample, so the server's threads come first on the shared cores, as
-    they would with the browsers on the students' own machines. (Chromium sets its own
-    threads' priorities, so a niceness inherited at launch does not hold.)"""
+    With ``browsers_nice`` (1-19) every thread of every browser process, and its autogroup,
+    is set to that niceness at each sample, so the server's threads come first on the
+    shared cores, as they would with the browsers on the students' own machines.
+    (Chromium sets its own threads' priorities, so a niceness inherited at launch does not
+    hold.)"""
 
     def __init__(self, server_pid: int, every_s: float = 1.0, browsers_nice: int = 0):
         self.server = psutil.Process(server_pid)
@@ -175,7 +176,14 @@ class Sampler:
 
 
 def _renice(process, niceness: int) -> None:
-    """Every thread of ``process`` at ``niceness`` (Linux gives each thread its own)."""
+    """Every thread of ``process`` at ``niceness`` (Linux gives each thread its own), and its
+    autogroup: with the kernel's autogroups a niceness counts only within the group (the
+    process's session), and the server runs in a session of its own."""
+    try:
+        with open(f"/proc/{process.pid}/autogroup", "w") as group:
+            group.write(str(niceness))
+    except OSError:  # no autogroups here, or the process has ended
+        pass
     for thread in process.threads():
         try:
             if os.getpriority(os.PRIO_PROCESS, thread.id) != niceness:
