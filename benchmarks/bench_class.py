@@ -6,7 +6,9 @@ its own (its own Streamlit session) that opens the Feedback planning page, sets 
 plans V0 and runs to convergence at the app's resolution (``tests/load.py``). Distinct seeds
 are the worst case: no two students can share a finished plan (seed 0 is the warmed one).
 
-Per student: the first page, the wait from asking for V0 to the finished plan, the views, Q.
+Per student: the first page, the wait from asking for V0 to the finished plan, the planner's
+own time in it (the page's "Planner time", Table 1's last time: the rest was the line), the
+views, Q.
 For the server: resident memory every second (peak, and before the class), and with every
 student's page left open and idle at the end, what the sessions hold over the server before
 the class (an upper bound per idle session: caches and the allocator's slack count in it).
@@ -104,6 +106,9 @@ def main(argv=None):
                    "max": round(max(waits), 1) if waits else None},
         "first_page_s": {"median": round(statistics.median(r["first_page_s"] for r in done), 1)
                          if done else None},
+        "plan_s": {"median": round(statistics.median(r["plan_s"] for r in done), 1)
+                   if done else None,
+                   "max": round(max(r["plan_s"] for r in done), 1) if done else None},
         "server_rss_mb": {"before": round(before_mb), "peak": round(memory.peak_mb),
                           "idle_all": round(idle.get("rss_mb", float("nan"))),
                           "idle_per_session": round((idle.get("rss_mb", float("nan"))
@@ -117,13 +122,15 @@ def main(argv=None):
     if args.out != "-":
         Path(args.out).write_text(json.dumps(result, indent=1))
     seeds_same = len({r["metrics"].get("Viewpoints") for r in done if "metrics" in r})
-    print("| sessions | finished, converged | wait s (median / max) | first page s (median) | "
+    print("| sessions | finished, converged | wait s (median / max) | planner s (median / max) | "
+          "first page s (median) | "
           "wall s | server RSS MB (before / peak / all idle) | idle per session MB | "
           "browsers' CPU s | server's CPU s |")
-    print("|---|---|---|---|---|---|---|---|---|")
+    print("|---|---|---|---|---|---|---|---|---|---|")
     w, rss = result["wait_s"], result["server_rss_mb"]
     print(f"| {args.sessions} | {result['finished']}, {result['converged']} | {w['median']} / "
-          f"{w['max']} | {result['first_page_s']['median']} | {result['wall_s']} | "
+          f"{w['max']} | {result['plan_s']['median']} / {result['plan_s']['max']} | "
+          f"{result['first_page_s']['median']} | {result['wall_s']} | "
           f"{rss['before']} / {rss['peak']} / {rss['idle_all']} | {rss['idle_per_session']} | "
           f"{result['browser_cpu_s']} | {result['server_cpu_s']} |")
     print(f"distinct view counts among the finished plans: {seeds_same}")

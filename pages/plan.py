@@ -159,6 +159,10 @@ with right:
         st.markdown("**Table 1** (the paper's columns, then Λ's terms and the unreachable "
                     "share, as table1.csv)")
         st.dataframe(table, hide_index=True, key="table1")
+        st.caption(f"Planner time: {loop.records[-1].time_s:.1f} s for this plan, f0 and its "
+                   f"{len(loop.records)} iteration(s) (Table 1's time column)"
+                   + (", when the server computed it." if shared else
+                      ". What a wait took beyond it was the line."))
 
 st.subheader(f"Viewpoints and their {title} reach")
 rows = pd.DataFrame([{

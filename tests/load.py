@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import asyncio
 import os
+import re
 import threading
 import time
 
@@ -82,6 +83,8 @@ async def student(browser, url: str, seed: int, timeout_s: float, leave_after_s=
         row["wait_s"] = time.monotonic() - asked  # from asking for V0 to the finished plan
         row["total_s"] = time.monotonic() - start
         row["metrics"] = await shown_metrics(page)
+        planner = await page.get_by_text(re.compile(r"^Planner time: ")).first.inner_text()
+        row["plan_s"] = float(re.match(r"Planner time: ([\d.]+) s", planner).group(1))
         row["converged"] = await page.get_by_text("Switch K closed").count() > 0
         row["exceptions"] = await page.locator("[data-testid='stException']").count()
         return row
