@@ -597,7 +597,7 @@ def evaluate(surf: Surface, measurable: np.ndarray, scans: list[Scan], tc: TaskC
     return Evaluation(covered=covered, sigma_mm=sigma, height_mm=height, change_mm=change,
                       holes=holes, inaccurate=inaccurate, defect_points=defect_points, u=u,
                       v_mm=v, q=float(abs(complex(w * u, v))), sigma=table_sigma,
-                      points=int(sum(len(s.points) for s in scans)),
+                      points=int(sum(s.n_points for s in scans)),
                       measurable_area_mm2=measurable_area, hole_area_mm2=hole_area,
                       covered_area_mm2=float(covered_area.sum()),
                       measured_sigma_mm=measured_spread(surf, fused.spread),

@@ -78,6 +78,11 @@ class KeptScan:
     def causes(self) -> np.ndarray:
         return self.spooled.array(2)
 
+    @property
+    def n_points(self) -> int:
+        """n, without reading the points."""
+        return self.spooled.shapes[0][0]
+
 
 def _kept(scan):
     """The scan as a :class:`KeptScan`; as it is where the spool folder cannot take it (a

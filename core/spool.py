@@ -56,14 +56,15 @@ class Spooled:
     """Arrays saved once to a file of the spool folder; :meth:`read` gives them all back,
     :meth:`array` one of them (read from its place in the file alone).
 
-    Build with :meth:`of`. ``rows`` is the length of the first array (e.g. the number of
-    points) and ``sizes`` the arrays' byte counts, so neither needs a read.
+    Build with :meth:`of`. ``shapes`` are the arrays' shapes and ``sizes`` their byte
+    counts, so neither needs a read.
     """
 
-    __slots__ = ("path", "rows", "sizes", "_offsets", "__weakref__")
+    __slots__ = ("path", "shapes", "sizes", "_offsets", "__weakref__")
 
-    def __init__(self, path: Path, rows: int, sizes: tuple[int, ...], offsets: tuple[int, ...]):
-        self.path, self.rows, self.sizes, self._offsets = path, rows, sizes, offsets
+    def __init__(self, path: Path, shapes: tuple[tuple[int, ...], ...],
+                 sizes: tuple[int, ...], offsets: tuple[int, ...]):
+        self.path, self.shapes, self.sizes, self._offsets = path, shapes, sizes, offsets
 
     @classmethod
     def of(cls, *arrays: np.ndarray) -> "Spooled":
@@ -74,8 +75,8 @@ class Spooled:
             for a in arrays:
                 offsets.append(out.tell())
                 np.save(out, np.ascontiguousarray(a), allow_pickle=False)
-        spooled = cls(Path(name), len(arrays[0]), tuple(int(a.nbytes) for a in arrays),
-                      tuple(offsets))
+        spooled = cls(Path(name), tuple(a.shape for a in arrays),
+                      tuple(int(a.nbytes) for a in arrays), tuple(offsets))
         weakref.finalize(spooled, _remove_file, spooled.path, os.getpid())
         return spooled
 

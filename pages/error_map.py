@@ -60,7 +60,7 @@ if not loop.scans:
             "page (or press Reset there to see the finished plan).")
     st.stop()
 changed = common.stale(loop)
-st.caption(f"Pc of **{loop.part.name}**: {sum(len(s.points) for s in loop.scans):,} points "
+st.caption(f"Pc of **{loop.part.name}**: {sum(s.n_points for s in loop.scans):,} points "
            f"from {len(loop.scans)} viewpoints, k = 0-{len(loop.records) - 1}"
            + (" (the shared finished plan)." if shared else " (this session's plan)."))
 if changed:

@@ -42,7 +42,8 @@ def test_spooled_arrays_leave_memory_come_back_exactly_and_go_with_their_object(
     sigma = np.linspace(0.01, 0.2, len(points), dtype=np.float32)
     kept = spool.Spooled.of(points, sigma)
     assert kept.path.stat().st_size > points.nbytes + sigma.nbytes  # all of it, on disk
-    assert kept.rows == 250_000 and kept.sizes == (points.nbytes, sigma.nbytes)
+    assert kept.shapes == ((250_000, 3), (250_000,))
+    assert kept.sizes == (points.nbytes, sigma.nbytes)
     back_points, back_sigma = kept.read()
     assert np.array_equal(back_points, points) and np.array_equal(back_sigma, sigma)
     assert np.array_equal(kept.array(1), sigma)  # one array, read from its place alone

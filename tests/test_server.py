@@ -138,7 +138,7 @@ def test_a_slim_plan_keeps_a_fifth_of_the_arrays_in_files_and_steps_on_exactly_a
     assert all(isinstance(s, KeptScan) for s in slim.scans) and spooled < 0.3 * before
     assert not any(isinstance(a, np.ndarray) for s in slim.scans for a in vars(s).values())
     for s, (points, sigma, causes) in zip(slim.scans, measured):  # in the spool's files
-        assert s.spooled.path.is_file() and s.spooled.rows == len(points)
+        assert s.spooled.path.is_file() and s.n_points == len(points)
         assert np.array_equal(s.points, points.astype(np.float32))
         assert np.array_equal(s.sigma_mm, sigma.astype(np.float32))
         assert np.array_equal(s.causes, causes)

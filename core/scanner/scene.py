@@ -125,6 +125,11 @@ class Scan:
     column_px: np.ndarray | None = None
     residual_mm: np.ndarray | None = None
 
+    @property
+    def n_points(self) -> int:
+        """n, the number of points (as :attr:`core.loop.KeptScan.n_points`, which reads none)."""
+        return len(self.points)
+
     def along_normal(self, values: np.ndarray) -> np.ndarray:
         """(n,) float: ``values`` (n,) along the camera rays (mm) seen off the surface: times
         |cos α|, α between the ray and the sensor's normal estimate (1 where it has none;
