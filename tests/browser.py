@@ -20,11 +20,24 @@ ROOT = Path(__file__).resolve().parent.parent
 CHROMIUM = "/usr/bin/chromium"
 SHOTS = ROOT / "out" / "screenshots"
 # WebGL on Mesa's llvmpipe through ANGLE (libgl1-mesa-dri, which `make test` installs): the
-# same pictures as Chromium's own SwiftShader for about 40 % less CPU (RESULTS.md)
+# same pictures as Chromium's own SwiftShader for about 40 % less CPU (RESULTS.md), drawn
+# without multisampling (a third less GPU-process CPU on top of STILL; edges are aliased)
 LAUNCH_ARGS = ["--no-sandbox", "--disable-background-networking", "--disable-component-update",
                "--disable-sync", "--no-first-run", "--use-angle=gl-egl",
-               "--ignore-gpu-blocklist", "--enable-gpu"]
+               "--ignore-gpu-blocklist", "--enable-gpu", "--webgl-antialiasing-mode=none",
+               "--webgl-msaa-sample-count=0"]
+# a browser that draws no 3D composites in software too: no GPU process on llvmpipe at all
+NO_3D = ["--disable-3d-apis", "--disable-gpu"]
 
+# the page's CSS animations and transitions off (Streamlit's skeletons, spinners and fades),
+# as Playwright's own screenshots do: each of their frames is composited in software, which
+# took half of Chromium's GPU-process CPU on the pages with 3D figures (RESULTS.md)
+STILL = """document.addEventListener("DOMContentLoaded", () => {
+    const style = document.createElement("style");
+    style.textContent = "*, *::before, *::after { animation: none !important; "
+        + "transition: none !important; }";
+    document.head.appendChild(style);
+});"""
 
 SERVER_PIDS: dict[str, int] = {}  # url -> the app server's process, for memory readings
 
@@ -87,9 +100,10 @@ def browser_page(width: int = 1400, height: int = 1000, webgl: bool = True):
         raise RuntimeError(f"{CHROMIUM} is missing: `make test` installs Debian's chromium")
     with sync_playwright() as p:
         browser = p.chromium.launch(executable_path=CHROMIUM, headless=True,
-                                    args=LAUNCH_ARGS + ([] if webgl else ["--disable-3d-apis"]))
+                                    args=LAUNCH_ARGS + ([] if webgl else NO_3D))
         try:
             page = browser.new_page(viewport={"width": width, "height": height})
+            page.add_init_script(STILL)
             yield page
         finally:
             browser.close()

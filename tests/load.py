@@ -12,7 +12,7 @@ import time
 
 import psutil
 
-from tests.browser import CHROMIUM, LAUNCH_ARGS
+from tests.browser import CHROMIUM, LAUNCH_ARGS, NO_3D, STILL
 
 IDLE = "[data-testid='stApp'][data-test-script-state='notRunning']"
 
@@ -40,6 +40,7 @@ async def student(browser, url: str, seed: int, timeout_s: float, leave_after_s=
     ``hold`` (a :class:`Hold`) the finished student keeps the page open, idle, until the
     hold is released; a student whose session failed is recorded with its ``error``."""
     context = await browser.new_context(viewport={"width": 1300, "height": 900})
+    await context.add_init_script(STILL)
     page = await context.new_page()
     start = time.monotonic()
     row = {"seed": seed}
@@ -213,7 +214,7 @@ def run_class(url: str, seeds, timeout_s: float = 900.0, leavers=(),
         async with async_playwright() as p:
             browser = await p.chromium.launch(
                 executable_path=CHROMIUM, headless=True,
-                args=LAUNCH_ARGS + ([] if webgl else ["--disable-3d-apis"]))
+                args=LAUNCH_ARGS + ([] if webgl else NO_3D))
             hold = Hold(len(seeds) + len(leavers)) if when_idle is not None else None
             try:
                 everyone = asyncio.gather(
