@@ -140,7 +140,7 @@ def test_an_unreachable_scheduler_is_one_error_line(capfd):
 
 
 def test_the_sweep_command_records_a_failed_point_and_goes_on(tmp_path):
-    result = subprocess.run([sys.executable, "-m", "core", "sweep", "step_block", "--grid",
+    result = subprocess.run([sys.executable, "-m", "core", "sweep", "two_tone_plate", "--grid",
                              "tc.fov_mm=5x4,320x256", "--resolution", "160x128", "--set",
                              "loop.max_iter=0", "--workers", "2", "--out", str(tmp_path)],
                             cwd=ROOT, capture_output=True, text=True, timeout=300)
@@ -165,7 +165,7 @@ def test_a_point_whose_worker_is_killed_is_recorded_failed_and_the_rest_finish()
     import time
 
     heavy = settings.parse_assignments(["tc.resolution_px=160x128", "loop.max_iter=1"])
-    points = sweep.sweep_points(["step_block"], sweep.parse_grid(["tc.standoff_mm=550,650"]),
+    points = sweep.sweep_points(["two_tone_plate"], sweep.parse_grid(["tc.standoff_mm=550,650"]),
                                 heavy, seed=1)
     with sweep.dask_client(workers=2) as client:
         pids = client.run(os.getpid)  # worker address -> its process
