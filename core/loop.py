@@ -7,8 +7,11 @@ it one iteration at a time (the app does) or run it to the switch K.
 
 from __future__ import annotations
 
+import collections
 import dataclasses
+import hashlib
 import math
+import threading
 import time
 
 import numpy as np
@@ -36,6 +39,67 @@ from core.uncertainty import pose_sigma_mm
 ANCHORS = 120  # cones of candidate views the measurable surface is predicted from
 REACH_TRIES = 12  # directions of each cone tried on the arm, best first
 TRIES_PER_SAMPLE = 3  # cones aimed near a sample, none held, before it is unreachable
+
+
+@dataclasses.dataclass(frozen=True)
+class Setup:
+    """What a plan starts from: V0 = f0(M, TC) and the measurable surface, with the arm's
+    answers they asked for. The same for every seed, world and loop setting of one part in
+    one cell, at one TC, sensor, nominal material, plan settings and arm, so a process
+    computes it once for all of them (:data:`_SETUPS`).
+
+    Attributes
+    ----------
+    viewpoints, witnesses : tuple of Viewpoint
+        V0, and the held views that first made samples measurable.
+    sensor_measurable, measurable : (n,) bool, read-only
+        The samples some admissible view could measure, and some view the arm holds could.
+    reach : tuple
+        The :class:`~core.planning.reachable.ReachTest` answers (:meth:`~ReachTest.answers`).
+    time_s, robot_s : float
+        The seconds the setup took when computed, and the arm's share of them.
+    """
+
+    viewpoints: tuple
+    witnesses: tuple
+    sensor_measurable: np.ndarray
+    measurable: np.ndarray
+    reach: tuple
+    time_s: float
+    robot_s: float
+
+
+class _Setups:
+    """The last few :class:`Setup` s by key, shared by the plans of a process (its threads
+    too: the server's sessions), least recently used out first."""
+
+    def __init__(self, size: int):
+        self.size, self._kept, self._lock = size, collections.OrderedDict(), threading.Lock()
+
+    def get(self, key: str) -> Setup | None:
+        with self._lock:
+            if key in self._kept:
+                self._kept.move_to_end(key)
+            return self._kept.get(key)
+
+    def put(self, key: str, setup: Setup) -> None:
+        with self._lock:
+            self._kept[key] = setup
+            while len(self._kept) > self.size:
+                self._kept.popitem(last=False)
+
+
+    def clear(self) -> None:
+        with self._lock:
+            self._kept.clear()
+
+
+_SETUPS = _Setups(8)
+
+
+def forget_setups() -> None:
+    """Drop every kept :class:`Setup`: the next plan computes f0 and its measurable surface."""
+    _SETUPS.clear()
 
 
 @dataclasses.dataclass(frozen=True)
@@ -194,6 +258,10 @@ class FeedbackLoop:
         What f0, g_k and the measurable surface know: TC, the sensor, the nominal material,
         the arm's reach test and ``loop.require_reach`` (each also read as ``loop.tc``,
         ``loop.sensor``, ...).
+    setup_reused : bool
+        Whether f0 and the measurable surface came from an earlier plan of this process with
+        the same part, cell, TC, sensor, nominal material, plan settings and arm
+        (:class:`Setup`); Table 1's time counts them as they took when computed.
     """
 
     def __init__(self, part, world=None, values: dict | None = None, seed: int = 0,
@@ -218,18 +286,20 @@ class FeedbackLoop:
         table_z = part.cell["table_z_mm"] if part.cell else None
         self.ctx = PlanContext(tc, sensor, material, ReachTest(self.robot, self.surf.mesh, table_z),
                                self.settings.require_reach)
-        self.viewpoints, _ = initial_viewpoints(self.surf, self.ctx, self.plan)
-        if not self.viewpoints:
-            raise InputError(
-                f"f0 found no viewpoint for {part.name} that the {self.robot.title} reaches"
-                if self.require_reach else f"f0 found no viewpoint for {part.name}"
-                " under these task constraints; check tc.fov_mm, tc.standoff_mm, plan.fixture"
-                + (" and the cell (python -m core place PART finds a placement in reach, or "
-                   "--set loop.require_reach=false plans for the sensor alone)"
-                   if self.require_reach else ""))
-        self.sensor_measurable, self.measurable = self._measurable()
-        self._setup_s = time.perf_counter() - start
-        self.setup_robot_s = self.reach_test.time_s  # the arm's share of f0 and measurable
+        key = hashlib.sha1(repr((part.digest(), tc, sensor, material, self.plan, self.robot,
+                                 self.require_reach)).encode()).hexdigest()
+        known = _SETUPS.get(key)
+        self.setup_reused = known is not None
+        if known is None:
+            known = self._setup()
+            _SETUPS.put(key, known)
+        self.viewpoints, self.witnesses = list(known.viewpoints), list(known.witnesses)
+        self.sensor_measurable, self.measurable = known.sensor_measurable, known.measurable
+        self.reach_test.adopt(*known.reach)
+        # Table 1's time counts f0 and the measurable surface as they took when computed
+        self._setup_s = time.perf_counter() - start + (known.time_s if self.setup_reused else 0)
+        self.setup_robot_s = known.robot_s  # the arm's share of f0 and measurable
+        self.reach_test.time_s = known.robot_s
         self.scans = []
         self.alignments: list = []  # per scan, its Alignment onto the scans before it (or None)
         self.records: list[IterationRecord] = []
@@ -337,6 +407,28 @@ class FeedbackLoop:
         return np.concatenate([sigma_along_m(self.surf, s.points, s.viewpoint.position,
                                              s.sigma_mm) for s in scans]) if scans \
             else np.zeros(0)
+
+    def _setup(self) -> Setup:
+        """f0 and the measurable surface, computed."""
+        start = time.perf_counter()
+        viewpoints, _ = initial_viewpoints(self.surf, self.ctx, self.plan)
+        if not viewpoints:
+            raise InputError(
+                f"f0 found no viewpoint for {self.part.name} that the {self.robot.title} "
+                "reaches" if self.require_reach else f"f0 found no viewpoint for "
+                f"{self.part.name} under these task constraints; check tc.fov_mm, "
+                "tc.standoff_mm, plan.fixture"
+                + (" and the cell (python -m core place PART finds a placement in reach, or "
+                   "--set loop.require_reach=false plans for the sensor alone)"
+                   if self.require_reach else ""))
+        self.viewpoints = viewpoints
+        sensor_seen, reach_seen = self._measurable()
+        for mask in (sensor_seen, reach_seen):
+            mask.flags.writeable = False  # shared by every plan that reuses this setup
+        return Setup(viewpoints=tuple(viewpoints), witnesses=tuple(self.witnesses),
+                     sensor_measurable=sensor_seen, measurable=reach_seen,
+                     reach=self.reach_test.answers(), time_s=time.perf_counter() - start,
+                     robot_s=self.reach_test.time_s)
 
     def _measurable(self) -> tuple[np.ndarray, np.ndarray]:
         """(n,) bool twice: samples some admissible viewpoint could measure, and those some

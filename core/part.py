@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import hashlib
 import io
 from pathlib import Path
 
@@ -83,6 +84,15 @@ class Part:
     repair: RepairReport
     notes: tuple = ()
     cell: dict | None = None
+
+    def digest(self) -> str:
+        """A hex digest of M as placed: its triangles, its placement and the table under it
+        (what f0, the arm's reach and Γ see of the part; not its name or notes)."""
+        digest = hashlib.sha1(np.ascontiguousarray(self.mesh.vertices, float).tobytes())
+        digest.update(np.ascontiguousarray(self.mesh.faces, np.int64).tobytes())
+        digest.update(np.round(self.placement, 9).tobytes())
+        digest.update(repr((self.cell or {}).get("table_z_mm")).encode())
+        return digest.hexdigest()
 
     @property
     def n_triangles(self) -> int:

@@ -21,8 +21,6 @@ import sys
 import tempfile
 from pathlib import Path
 
-import numpy as np
-
 from core.errors import InputError
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -90,9 +88,7 @@ def fingerprint() -> str:
 def plan_name(part, values: dict, seed: int) -> str:
     """The file name of the finished plan of ``part`` (placed) with ``values`` and ``seed``."""
     digest = hashlib.sha1(fingerprint().encode())
-    digest.update(np.ascontiguousarray(part.mesh.vertices, float).tobytes())
-    digest.update(np.ascontiguousarray(part.mesh.faces, np.int64).tobytes())
-    digest.update(np.round(part.placement, 9).tobytes())
+    digest.update(part.digest().encode())
     digest.update(repr((sorted(values.items()), int(seed))).encode())
     return f"{part.name}-{fingerprint()[:10]}-{digest.hexdigest()[:16]}.pkl"
 

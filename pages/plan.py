@@ -162,7 +162,10 @@ with right:
         st.caption(f"Planner time: {loop.records[-1].time_s:.1f} s for this plan, f0 and its "
                    f"{len(loop.records)} iteration(s) (Table 1's time column)"
                    + (", when the server computed it." if shared else
-                      ". What a wait took beyond it was the line."))
+                      ". What a wait took beyond it was the line.")
+                   + (" f0 and the measurable surface were reused from an earlier plan of this "
+                      "part, TC and arm (their time counted as they took)."
+                      if loop.setup_reused else ""))
 
 st.subheader(f"Viewpoints and their {title} reach")
 rows = pd.DataFrame([{

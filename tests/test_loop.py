@@ -7,7 +7,7 @@ import trimesh
 from core import settings
 from core.constraints import TaskConstraints
 from core.evaluator import evaluate
-from core.loop import FeedbackLoop, LoopSettings
+from core.loop import FeedbackLoop, LoopSettings, forget_setups
 from core.planning.context import PlanContext
 from core.planning.coverage import surface
 from core.planning.feedback import feedback_viewpoints, mirror_angle_deg
@@ -232,6 +232,7 @@ def test_the_view_count_does_not_follow_the_noise_seed():
     values = settings.parse_assignments(["tc.resolution_px=320x256"])
     counts, first = [], set()
     for seed in (0, 1, 2):
+        forget_setups()  # each f0 computed, not reused: the same whatever the seed
         loop = FeedbackLoop(part, world, values, seed=seed)
         loop.run()
         assert loop.stop["reason"] == "converged" and loop.records[-1].q < 0.025, seed
@@ -258,3 +259,34 @@ def test_v_k_reads_scans_that_disagree_not_the_noise_they_agree_within():
     assert v["false"].v_mm > 0.03
     assert v["true"].v_mm < 0.01
     assert v["true"].change_rms_mm > 2 * v["true"].v_mm
+
+
+def test_a_plan_that_reuses_f0_and_its_measurable_surface_is_the_plan_computed_afresh():
+    # f0 and the measurable surface read the part, TC, sensor, material, plan settings and
+    # arm; not the seed, the world or the loop's settings, so a process computes them once
+    part, world = load_sample("pillar")
+    values = settings.parse_assignments(["tc.resolution_px=160x128", "loop.max_iter=1"])
+    forget_setups()
+    fresh = FeedbackLoop(part, world, values, seed=4)
+    again = FeedbackLoop(part, world, values, seed=4)
+    other = FeedbackLoop(part, world, {**values, "loop.w": 0.5, "world.pose_error_mm": 0.05},
+                         seed=5)
+    closer = FeedbackLoop(part, world, {**values, "tc.standoff_mm": 560.0}, seed=4)
+    assert (fresh.setup_reused, again.setup_reused, other.setup_reused,
+            closer.setup_reused) == (False, True, True, False)
+    for loop in (fresh, again):
+        loop.run()
+
+    def untimed(loop):
+        return [{k: v for k, v in r.as_dict().items() if k not in ("time_s", "timing_s")}
+                for r in loop.records]
+    assert untimed(again) == untimed(fresh)
+    assert [v.position.tolist() for v in again.viewpoints] == [
+        v.position.tolist() for v in fresh.viewpoints]
+    assert np.array_equal(again.measurable, fresh.measurable)
+    assert not again.measurable.flags.writeable  # shared: no plan may change it
+    # Table 1's time counts f0 as it took when computed; the arm's share likewise
+    assert again._setup_s > 0.5 * fresh._setup_s  # f0 and the measurable surface dominate
+    assert again.setup_robot_s == fresh.setup_robot_s > 0
+    assert [v.position.tolist() for v in closer.viewpoints] != [
+        v.position.tolist() for v in fresh.viewpoints]

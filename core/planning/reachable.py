@@ -41,6 +41,16 @@ class ReachTest:
         self.time_s = 0.0
         self.calls = 0
 
+    def answers(self) -> tuple[dict, dict]:
+        """Copies of what this test has answered, for :meth:`adopt` by another test of the
+        same arm and cell (an answer never depends on which views were asked before)."""
+        return dict(self._cache), dict(self._held)
+
+    def adopt(self, cache: dict, held: dict) -> None:
+        """Take :meth:`answers` of a test of the same arm and cell as answered (copied)."""
+        self._cache.update(cache)
+        self._held.update(held)
+
     @staticmethod
     def key(view: Viewpoint) -> tuple:
         return tuple(np.round(np.concatenate([view.position, view.direction, view.up]), 9))
