@@ -270,8 +270,17 @@ def _say(text: str) -> None:
 
 
 def _error(text: str) -> None:
-    """The one ``error:`` line on stderr, on a line of its own."""
-    _say(("\n" if _OPEN_LINE[0] else "") + f"error: {text}")
+    r"""The one ``error:`` line on stderr, on a line of its own: a character of the user's
+    input that would break the line or not print (a control character, say) is escaped.
+
+    >>> _one_line("unrecognized arguments: --set a=\x1e")
+    'unrecognized arguments: --set a=\\x1e'
+    """
+    _say(("\n" if _OPEN_LINE[0] else "") + f"error: {_one_line(text)}")
+
+
+def _one_line(text: str) -> str:
+    return "".join(c if c.isprintable() else repr(c)[1:-1] for c in text)
 
 
 INTERRUPTED = ("interrupted; the output folder holds no part of this run (a finished run "

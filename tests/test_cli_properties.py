@@ -17,7 +17,7 @@ from pathlib import Path
 
 import pytest
 import trimesh
-from hypothesis import HealthCheck, given, settings, strategies as st
+from hypothesis import HealthCheck, example, given, settings, strategies as st
 
 from core.__main__ import main
 from core.settings import declarations
@@ -111,6 +111,7 @@ def command_lines(draw):
 @settings(max_examples=150, deadline=None,
           suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow])
 @given(argv=command_lines())
+@example(argv=["part", "pillar", "--set", "cell.keep_out_mm=\x1e", "--quiet"])  # splitlines
 def test_any_command_line_is_accepted_or_refused_in_one_error_line(argv, files, monkeypatch,
                                                                    capsys):
     for name, stub in STUBS.items():
