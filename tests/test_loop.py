@@ -1,4 +1,6 @@
-"""The feedback loop (Eqn 2.17-2.18, Fig 3, 5, 8) on the sample parts, at 640 x 512."""
+"""The feedback loop (Eqn 2.17-2.18, Fig 3, 5, 8) on the sample parts, planned at 320 x 256
+(each assertion holds there with about the margin it has at 640 x 512: RESULTS.md, "The test
+suite"); single scans at 640 x 512."""
 
 import numpy as np
 import pytest
@@ -17,7 +19,7 @@ from core.scanner import build_world_scene, measure
 from core.sensor import SensorConfig
 from core.viewpoint import looking_at
 
-SMALL = settings.parse_assignments(["tc.resolution_px=640x512"])
+SMALL = settings.parse_assignments(["tc.resolution_px=320x256"])
 STOPS = {"converged", "max_iterations", "no_new_viewpoints"}
 
 
