@@ -362,7 +362,7 @@ def test_how_it_works_runs_the_papers_fig10_and_shows_it():
 
 def test_two_sessions_side_by_side_stay_independent():
     first, second = opened(values=QUICK), opened(values=QUICK)
-    first.selectbox(key="sample").select("step_block").run()
+    first.selectbox(key="sample").select("two_tone_plate").run()  # the quickest f0
     first.switch_page("pages/plan.py").run()
     first.button(key="start").click().run()
     second.run()
@@ -390,7 +390,7 @@ def test_sweep_page_runs_a_small_sweep_with_its_table_plot_and_download():
     at = AppTest.from_file(APP, default_timeout=300)
     at.run()
     at.switch_page("pages/sweep.py").run()
-    at.multiselect(key="sweep_parts").set_value(["step_block"])
+    at.multiselect(key="sweep_parts").set_value(["pillar"])
     at.text_input(key="sweep_values_1").set_value("1").run()
     assert len(at.dataframe[0].value) == 2
     at.button(key="sweep_run").click().run()
@@ -400,7 +400,7 @@ def test_sweep_page_runs_a_small_sweep_with_its_table_plot_and_download():
     assert list(rows["tc.standoff_mm"]) == [550.0, 650.0] and set(rows["status"]) == {"ok"}
     (figure,) = plotly_figures(at)
     names = [t.get("name") for t in figure["data"]]
-    assert "step_block" in names and "step_block: Pareto front" in names
+    assert "pillar" in names and "pillar: Pareto front" in names
     assert at.get("download_button")[0].label == "Download sweep.csv"
 
 
