@@ -20,9 +20,12 @@ run: setup-run
 	MALLOC_ARENA_MAX=2 $(VENV)/bin/streamlit run app.py --server.headless true \
 		--server.port $(PORT) --browser.gatherUsageStats false
 
-# two workers (pytest-xdist), a test file each at a time: a file's shared fixtures (a server,
+# Γ's kernels compiled once into numba's cache (a second when it holds them), so the workers,
+# servers and command lines the suite starts together do not each compile them; then two
+# workers (pytest-xdist), a test file each at a time: a file's shared fixtures (a server,
 # a class of students, a Dask cluster) stay in one process
 test: setup-test
+	$(PY) -m core.warm
 	$(PY) -m pytest -q -n 2 --dist loadfile
 
 bench: setup-run

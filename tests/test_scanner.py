@@ -308,3 +308,16 @@ def test_the_same_seed_gives_the_same_scan_on_any_number_of_threads(monkeypatch)
         np.testing.assert_array_equal(scan.points, scans[0].points)
         np.testing.assert_array_equal(scan.sigma_mm, scans[0].sigma_mm)
         np.testing.assert_array_equal(scan.normals, scans[0].normals)
+
+
+def test_warming_compiles_the_kernels_once_and_then_leaves_them(monkeypatch, tmp_path):
+    import numba
+
+    from core import warm
+
+    made = []
+    monkeypatch.setattr(warm, "warm", lambda: made.append(1) or 0.0)
+    monkeypatch.setattr(numba.config, "CACHE_DIR", str(tmp_path))  # a fresh checkout's
+    assert warm.cached() == [] and warm.main() == 0 and made == [1]
+    (tmp_path / "kernel.nbi").write_bytes(b"")  # what numba writes beside a compiled kernel
+    assert warm.main() == 0 and made == [1]
