@@ -413,11 +413,10 @@ class FeedbackLoop:
         start = time.perf_counter()
         viewpoints, _ = initial_viewpoints(self.surf, self.ctx, self.plan)
         if not viewpoints:
+            reaches = f" that the {self.robot.title} reaches" if self.require_reach else ""
             raise InputError(
-                f"f0 found no viewpoint for {self.part.name} that the {self.robot.title} "
-                "reaches" if self.require_reach else f"f0 found no viewpoint for "
-                f"{self.part.name} under these task constraints; check tc.fov_mm, "
-                "tc.standoff_mm, plan.fixture"
+                f"f0 found no viewpoint for {self.part.name}{reaches} under these task "
+                "constraints; check tc.fov_mm, tc.standoff_mm, plan.fixture"
                 + (" and the cell (python -m core place PART finds a placement in reach, or "
                    "--set loop.require_reach=false plans for the sensor alone)"
                    if self.require_reach else ""))

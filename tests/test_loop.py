@@ -8,6 +8,7 @@ import trimesh
 
 from core import settings
 from core.constraints import TaskConstraints
+from core.errors import InputError
 from core.evaluator import evaluate
 from core.loop import FeedbackLoop, LoopSettings, forget_setups
 from core.planning.context import PlanContext
@@ -292,3 +293,19 @@ def test_a_plan_that_reuses_f0_and_its_measurable_surface_is_the_plan_computed_a
     assert again.setup_robot_s == fresh.setup_robot_s > 0
     assert [v.position.tolist() for v in closer.viewpoints] != [
         v.position.tolist() for v in fresh.viewpoints]
+
+
+def test_f0_that_finds_no_view_says_what_to_check(monkeypatch):
+    import core.loop
+
+    monkeypatch.setattr(core.loop, "initial_viewpoints", lambda *args: ([], None))
+    forget_setups()  # so f0 runs (a kept setup would be reused)
+    part, world = load_sample("pillar")
+    values = settings.parse_assignments(["tc.resolution_px=160x128"])
+    with pytest.raises(InputError, match=r"for pillar that the PUMA 560 reaches under these "
+                       r"task constraints; check tc.fov_mm, tc.standoff_mm, plan.fixture and "
+                       r"the cell \(python -m core place PART finds a placement in reach"):
+        FeedbackLoop(part, world, values)
+    with pytest.raises(InputError, match=r"for pillar under these task constraints; check "
+                       r"tc.fov_mm, tc.standoff_mm, plan.fixture$"):
+        FeedbackLoop(part, world, {**values, "loop.require_reach": False})
