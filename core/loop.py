@@ -88,7 +88,6 @@ class _Setups:
             while len(self._kept) > self.size:
                 self._kept.popitem(last=False)
 
-
     def clear(self) -> None:
         with self._lock:
             self._kept.clear()
