@@ -292,13 +292,14 @@ class FeedbackLoop:
         if known is None:
             known = self._setup()
             _SETUPS.put(key, known)
+        else:  # the arm's answers and time as the setup left them
+            self.reach_test.adopt(*known.reach)
+            self.reach_test.time_s = known.robot_s
         self.viewpoints, self.witnesses = list(known.viewpoints), list(known.witnesses)
         self.sensor_measurable, self.measurable = known.sensor_measurable, known.measurable
-        self.reach_test.adopt(*known.reach)
         # Table 1's time counts f0 and the measurable surface as they took when computed
         self._setup_s = time.perf_counter() - start + (known.time_s if self.setup_reused else 0)
         self.setup_robot_s = known.robot_s  # the arm's share of f0 and measurable
-        self.reach_test.time_s = known.robot_s
         self.scans = []
         self.alignments: list = []  # per scan, its Alignment onto the scans before it (or None)
         self.records: list[IterationRecord] = []
