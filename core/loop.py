@@ -11,8 +11,11 @@ import collections
 import dataclasses
 import hashlib
 import math
+import os
+import pickle
 import threading
 import time
+from pathlib import Path
 
 import numpy as np
 import trimesh
@@ -41,12 +44,23 @@ REACH_TRIES = 12  # directions of each cone tried on the arm, best first
 TRIES_PER_SAMPLE = 3  # cones aimed near a sample, none held, before it is unreachable
 
 
+def _urdf_digest(robot) -> str:
+    """A digest of the URDF file of ``robot.model`` urdf ("" for a built-in arm): a setup
+    kept on disk is of the arm as the file is now."""
+    if robot.model != "urdf":
+        return ""
+    try:
+        return hashlib.sha1(Path(robot.urdf).expanduser().read_bytes()).hexdigest()
+    except OSError:
+        return ""
+
+
 @dataclasses.dataclass(frozen=True)
 class Setup:
     """What a plan starts from: V0 = f0(M, TC) and the measurable surface, with the arm's
     answers they asked for. The same for every seed, world and loop setting of one part in
-    one cell, at one TC, sensor, nominal material, plan settings and arm, so a process
-    computes it once for all of them (:data:`_SETUPS`).
+    one cell, at one TC, sensor, nominal material, plan settings and arm, so it is computed
+    once for all of them and kept, in memory and in ``out/setups`` (:data:`_SETUPS`).
 
     Attributes
     ----------
@@ -70,35 +84,107 @@ class Setup:
 
 
 class _Setups:
-    """The last few :class:`Setup` s by key, shared by the plans of a process (its threads
-    too: the server's sessions), least recently used out first."""
+    """The :class:`Setup` s by key: the last ``size`` in memory, shared by the plans of a
+    process (its threads too: the server's sessions), least recently used out first; and,
+    with ``folder``, one file each that every process of the machine reads (a command line,
+    a sweep's workers, the server after a restart).
 
-    def __init__(self, size: int):
-        self.size, self._kept, self._lock = size, collections.OrderedDict(), threading.Lock()
+    A file is named by the code's :func:`~core.plan_cache.fingerprint` and the key, written
+    under a temporary name and renamed; files of other code go, and the least recently
+    used beyond ``files``. Threads that ask for one key at once wait for the first to
+    compute it (a class that presses "Plan V0" together computes f0 once).
+    """
 
-    def get(self, key: str) -> Setup | None:
+    def __init__(self, size: int, folder: Path | None, files: int = 256):
+        self.size, self.folder, self.files = size, folder, files
+        self._kept, self._lock = collections.OrderedDict(), threading.Lock()
+        self._making: dict[str, threading.Lock] = {}  # key -> held while it is computed
+
+    def get_or_make(self, key: str, make) -> tuple[Setup, bool]:
+        """The setup of ``key`` and whether it was kept (in memory or in a file); else
+        ``make()``, kept."""
         with self._lock:
-            if key in self._kept:
-                self._kept.move_to_end(key)
-            return self._kept.get(key)
+            gate = self._making.setdefault(key, threading.Lock())
+        try:
+            with gate:
+                with self._lock:
+                    if key in self._kept:
+                        self._kept.move_to_end(key)
+                        return self._kept[key], True
+                setup = self._read(key)
+                kept = setup is not None
+                if setup is None:
+                    setup = make()
+                    self._write(key, setup)
+                with self._lock:
+                    self._kept[key] = setup
+                    while len(self._kept) > self.size:
+                        self._kept.popitem(last=False)
+                return setup, kept
+        finally:
+            with self._lock:
+                self._making.pop(key, None)
 
-    def put(self, key: str, setup: Setup) -> None:
-        with self._lock:
-            self._kept[key] = setup
-            while len(self._kept) > self.size:
-                self._kept.popitem(last=False)
+    def _path(self, key: str) -> Path | None:
+        from core.plan_cache import fingerprint  # it reads the app's settings, and so this
 
-    def clear(self) -> None:
+        return None if self.folder is None else \
+            Path(self.folder) / f"{fingerprint()[:10]}-{key}.pkl"
+
+    def _read(self, key: str) -> Setup | None:
+        path = self._path(key)
+        if path is None or not path.is_file():
+            return None
+        try:
+            setup = pickle.loads(path.read_bytes())
+            os.utime(path)  # used now: the last to be pruned
+        except Exception:  # cut short, or of another library version: computed again
+            path.unlink(missing_ok=True)
+            return None
+        for mask in (setup.sensor_measurable, setup.measurable):
+            mask.flags.writeable = False
+        return setup
+
+    def _write(self, key: str, setup: Setup) -> None:
+        path = self._path(key)
+        if path is None:
+            return
+        from core.plan_cache import write_atomic
+
+        try:
+            write_atomic(path, pickle.dumps(setup, protocol=pickle.HIGHEST_PROTOCOL))
+        except OSError:  # a full or read-only disk: the setup is still kept in memory
+            return
+        current = path.name.split("-")[0] + "-"
+        files = sorted(path.parent.glob("*.pkl"), key=lambda p: p.stat().st_mtime,
+                       reverse=True)
+        for old in [p for p in files if not p.name.startswith(current)] \
+                + [p for p in files if p.name.startswith(current)][self.files:]:
+            old.unlink(missing_ok=True)
+
+    def clear(self, files: bool = True) -> None:
         with self._lock:
             self._kept.clear()
+        if files and self.folder is not None:
+            for path in Path(self.folder).glob("*.pkl"):
+                path.unlink(missing_ok=True)
 
 
-_SETUPS = _Setups(8)
+SETUP_FOLDER = Path(__file__).resolve().parent.parent / "out" / "setups"  # beside out/plans
+_SETUPS = _Setups(8, SETUP_FOLDER)
 
 
-def forget_setups() -> None:
-    """Drop every kept :class:`Setup`: the next plan computes f0 and its measurable surface."""
-    _SETUPS.clear()
+def forget_setups(files: bool = True) -> None:
+    """Drop every kept :class:`Setup` in memory and, with ``files``, in the folder: the next
+    plan computes f0 and its measurable surface (without ``files``, it may read them)."""
+    _SETUPS.clear(files)
+
+
+def keep_setups_in(folder: Path | None) -> Path | None:
+    """Keep setups' files in ``folder`` from now on (None: in memory only); the folder
+    before."""
+    before, _SETUPS.folder = _SETUPS.folder, folder
+    return before
 
 
 @dataclasses.dataclass(frozen=True)
@@ -258,9 +344,10 @@ class FeedbackLoop:
         the arm's reach test and ``loop.require_reach`` (each also read as ``loop.tc``,
         ``loop.sensor``, ...).
     setup_reused : bool
-        Whether f0 and the measurable surface came from an earlier plan of this process with
-        the same part, cell, TC, sensor, nominal material, plan settings and arm
-        (:class:`Setup`); Table 1's time counts them as they took when computed.
+        Whether f0 and the measurable surface came from an earlier plan (of this process, or
+        of another through ``out/setups``) with the same part, cell, TC, sensor, nominal
+        material, plan settings and arm (:class:`Setup`); Table 1's time counts them as they
+        took when computed.
     """
 
     def __init__(self, part, world=None, values: dict | None = None, seed: int = 0,
@@ -286,13 +373,9 @@ class FeedbackLoop:
         self.ctx = PlanContext(tc, sensor, material, ReachTest(self.robot, self.surf.mesh, table_z),
                                self.settings.require_reach)
         key = hashlib.sha1(repr((part.digest(), tc, sensor, material, self.plan, self.robot,
-                                 self.require_reach)).encode()).hexdigest()
-        known = _SETUPS.get(key)
-        self.setup_reused = known is not None
-        if known is None:
-            known = self._setup()
-            _SETUPS.put(key, known)
-        else:  # the arm's answers and time as the setup left them
+                                 _urdf_digest(self.robot), self.require_reach)).encode())
+        known, self.setup_reused = _SETUPS.get_or_make(key.hexdigest(), self._setup)
+        if self.setup_reused:  # the arm's answers and time as the setup left them
             self.reach_test.adopt(*known.reach)
             self.reach_test.time_s = known.robot_s
         self.viewpoints, self.witnesses = list(known.viewpoints), list(known.witnesses)

@@ -30,6 +30,16 @@ def _libc():
     return libc if hasattr(libc, "malloc_trim") else None
 
 
+@functools.cache
+def freeze_imports() -> None:
+    """Leave what this process holds now out of every later garbage collection (``gc.freeze``,
+    once): call it when the libraries are imported. They live as long as the process, and
+    a full collection (each :func:`trim`) then walks only what came after: 0.13 s for a
+    process that has imported the app's libraries, against about 1 ms for the rest."""
+    gc.collect()
+    gc.freeze()
+
+
 def trim() -> bool:
     """Collect Python's garbage, then return the allocator's free pages to the system.
 

@@ -26,6 +26,10 @@ from core.placement import auto_place
 from core.robot import arm
 from core.samples import load_sample, placed_in_cell
 
+# the libraries and core, imported by now, live as long as the server: out of every later
+# collection, so the full collection of each memory.trim walks only what sessions made
+memory.freeze_imports()
+
 DEFAULT_SAMPLE = "pillar"
 APP_DEFAULTS = plan_cache.APP_DEFAULTS  # where the app starts: quick to plan
 MAX_UPLOAD_MB = int(st.get_option("server.maxUploadSize"))  # .streamlit/config.toml

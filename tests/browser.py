@@ -142,6 +142,10 @@ def full_page_shot(page, path) -> None:
     height = page.evaluate("() => Math.max(...Array.from(document.querySelectorAll("
                            "'[data-testid=stMain], [data-testid=stAppViewContainer]'), "
                            "e => e.scrollHeight))")
+    if height <= size["height"]:  # all of it in view: no resize, so nothing is drawn again
+        page.screenshot(path=str(path), clip={"x": 0, "y": 0, "width": size["width"],
+                                              "height": height})
+        return
     page.set_viewport_size({"width": size["width"], "height": max(size["height"], height)})
     painted(page)  # the charts keep their width; the newly shown part of the page is painted
     page.screenshot(path=str(path), full_page=True)

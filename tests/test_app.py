@@ -6,8 +6,11 @@ import json
 import os
 from pathlib import Path
 
+import functools
+
 import numpy as np
 import pytest
+from streamlit.components.v2 import manifest_scanner
 from streamlit.testing.v1 import AppTest
 
 from core.placement import UNLIKELY_PENALTY, UNLIKELY_POSE
@@ -15,6 +18,11 @@ from core.placement import UNLIKELY_PENALTY, UNLIKELY_POSE
 APP = str(Path(__file__).resolve().parent.parent / "app.py")
 os.environ["PLANNER_WARM_UP"] = "none"  # no background plans of the app's own while testing
 QUICK = {"tc.resolution_px": (320, 256)}  # a small camera so whole plans take seconds
+# each new AppTest has Streamlit look for custom components in the metadata of every
+# installed package, about a second of CPU; the installed packages do not change while the
+# tests run, so they are read once
+manifest_scanner.scan_component_manifests = functools.cache(
+    manifest_scanner.scan_component_manifests)
 
 
 def plotly_figures(at):

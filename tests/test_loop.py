@@ -10,7 +10,7 @@ from core import settings
 from core.constraints import TaskConstraints
 from core.errors import InputError
 from core.evaluator import evaluate
-from core.loop import FeedbackLoop, LoopSettings, forget_setups
+from core.loop import FeedbackLoop, LoopSettings, forget_setups, keep_setups_in
 from core.planning.context import PlanContext
 from core.planning.coverage import surface
 from core.planning.feedback import feedback_viewpoints, mirror_angle_deg
@@ -228,7 +228,17 @@ def test_overlapping_scans_agree_once_aligned_though_the_robot_misplaced_them():
                - np.nanmedian(ha[both])) < 0.01
 
 
-def test_the_view_count_does_not_follow_the_noise_seed():
+@pytest.fixture
+def own_setups(tmp_path):
+    """Setups kept in a folder of this test's own (no other process writes one there)."""
+    before = keep_setups_in(tmp_path / "setups")
+    forget_setups()
+    yield tmp_path / "setups"
+    forget_setups()
+    keep_setups_in(before)
+
+
+def test_the_view_count_does_not_follow_the_noise_seed(own_setups):
     # v_k reads the surface, not the robot's pose offsets between views, so the seed of the
     # noise and the pose error leaves the plan's size within ±25 % of its median (issue 16)
     part, world = load_sample("pillar")
@@ -264,12 +274,14 @@ def test_v_k_reads_scans_that_disagree_not_the_noise_they_agree_within():
     assert v["true"].change_rms_mm > 2 * v["true"].v_mm
 
 
-def test_a_plan_that_reuses_f0_and_its_measurable_surface_is_the_plan_computed_afresh():
+def test_a_plan_that_reuses_f0_and_its_measurable_surface_is_the_plan_computed_afresh(
+        own_setups):
     # f0 and the measurable surface read the part, TC, sensor, material, plan settings and
-    # arm; not the seed, the world or the loop's settings, so a process computes them once
+    # arm; not the seed, the world or the loop's settings, so they are computed once
     part, world = load_sample("pillar")
     values = settings.parse_assignments(["tc.resolution_px=160x128", "loop.max_iter=1"])
-    forget_setups()
+    own_setups.mkdir()
+    (own_setups / "0123456789-of-other-code.pkl").write_bytes(b"")
     fresh = FeedbackLoop(part, world, values, seed=4)
     again = FeedbackLoop(part, world, values, seed=4)
     other = FeedbackLoop(part, world, {**values, "loop.w": 0.5, "world.pose_error_mm": 0.05},
@@ -277,13 +289,19 @@ def test_a_plan_that_reuses_f0_and_its_measurable_surface_is_the_plan_computed_a
     closer = FeedbackLoop(part, world, {**values, "tc.standoff_mm": 560.0}, seed=4)
     assert (fresh.setup_reused, again.setup_reused, other.setup_reused,
             closer.setup_reused) == (False, True, True, False)
-    for loop in (fresh, again):
+    # one file per setup, for any process; a file of other code is deleted
+    assert len(list(own_setups.glob("*.pkl"))) == 2
+    assert not (own_setups / "0123456789-of-other-code.pkl").exists()
+    forget_setups(files=False)  # as a new process: nothing in memory, the files there
+    read = FeedbackLoop(part, world, values, seed=4)
+    assert read.setup_reused and not read.measurable.flags.writeable
+    for loop in (fresh, again, read):
         loop.run()
 
     def untimed(loop):
         return [{k: v for k, v in r.as_dict().items() if k not in ("time_s", "timing_s")}
                 for r in loop.records]
-    assert untimed(again) == untimed(fresh)
+    assert untimed(again) == untimed(fresh) == untimed(read)
     assert [v.position.tolist() for v in again.viewpoints] == [
         v.position.tolist() for v in fresh.viewpoints]
     assert np.array_equal(again.measurable, fresh.measurable)
@@ -295,11 +313,24 @@ def test_a_plan_that_reuses_f0_and_its_measurable_surface_is_the_plan_computed_a
         v.position.tolist() for v in fresh.viewpoints]
 
 
-def test_f0_that_finds_no_view_says_what_to_check(monkeypatch):
+def test_plans_that_start_together_compute_their_setup_once(own_setups):
+    # a class pressing "Plan V0" at once: one session computes f0, the others wait for it
+    from concurrent.futures import ThreadPoolExecutor
+
+    part, world = load_sample("pillar")
+    values = settings.parse_assignments(["tc.resolution_px=160x128", "loop.max_iter=0"])
+    with ThreadPoolExecutor(3) as pool:
+        loops = list(pool.map(lambda seed: FeedbackLoop(part, world, values, seed=seed),
+                              range(3)))
+    assert sorted(loop.setup_reused for loop in loops) == [False, True, True]
+    assert len({tuple(map(id, loop.viewpoints)) for loop in loops}) == 1
+    assert len({len(loop.reach_test.answers()[0]) for loop in loops}) == 1
+
+
+def test_f0_that_finds_no_view_says_what_to_check(monkeypatch, own_setups):
     import core.loop
 
     monkeypatch.setattr(core.loop, "initial_viewpoints", lambda *args: ([], None))
-    forget_setups()  # so f0 runs (a kept setup would be reused)
     part, world = load_sample("pillar")
     values = settings.parse_assignments(["tc.resolution_px=160x128"])
     with pytest.raises(InputError, match=r"for pillar that the PUMA 560 reaches under these "

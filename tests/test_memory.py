@@ -73,3 +73,23 @@ def test_a_scan_the_spool_cannot_take_stays_in_memory_and_the_plan_goes_on(monke
 
     monkeypatch.setattr(spool.tempfile, "mkstemp", full)
     assert _kept(scan) is scan
+
+
+def test_with_the_imports_frozen_trim_still_collects_the_cycles_made_after():
+    # the server leaves what it imported out of later collections (pages/common.py); what
+    # a session makes afterwards, a figure's cycles holding arrays, say, is still collected
+    import weakref
+
+    memory.freeze_imports()
+    assert gc.get_freeze_count() > 10_000  # the libraries' objects
+
+    class Node:
+        pass
+
+    node = Node()
+    node.me, node.points = node, np.ones((40_000, 3))
+    gone = weakref.ref(node)
+    del node
+    assert gone() is not None  # a cycle: its count never falls to zero
+    memory.trim()
+    assert gone() is None

@@ -21,7 +21,7 @@ DRAWN_3D = {"", "sensor", "plan", "error-map"}  # pages whose first view has 3D 
 @pytest.fixture(scope="module")
 def server():
     # the app started at 320 x 256: what is checked is the pages in the browser, not the plans
-    with app_server(resolution="320x256") as url, browser_page() as page:
+    with app_server(resolution="320x256") as url, browser_page(height=3000) as page:
         yield url, page
 
 
