@@ -313,28 +313,45 @@ def reference_planes(tc: TaskConstraints, sensor: SensorConfig, world: WorldSett
     return depths, columns
 
 
-def _poly_terms(u, v, degree: int):
-    """The monomials u^a·v^b, a + b <= ``degree``, of normalised pixel coordinates."""
-    for a in range(degree + 1):
-        for b in range(degree + 1 - a):
-            yield u ** a * v ** b
+def _powers(x, degree: int) -> np.ndarray:
+    """(degree + 1, n) float: x⁰ … x^degree of ``x`` (n,), by products (no float powers)."""
+    out = np.ones((degree + 1, len(x)))
+    for a in range(1, degree + 1):
+        out[a] = out[a - 1] * x
+    return out
+
+
+def _exponents(degree: int) -> list[tuple[int, int]]:
+    """The (a, b) of the monomials u^a·v^b, a + b <= ``degree``, in the fit's order."""
+    return [(a, b) for a in range(degree + 1) for b in range(degree + 1 - a)]
 
 
 def smooth_residual(values, shape, degree: int = 5, stride: int = 3) -> np.ndarray:
     """(h * w,) float: ``values`` (h * w,) (NaN where missing) minus their least-squares 2D
-    polynomial of total ``degree`` over the image (fitted on every ``stride``-th pixel)."""
+    polynomial of total ``degree`` in the normalised pixel coordinates over the image
+    (fitted on every ``stride``-th pixel). The fitted polynomial is evaluated on the whole
+    image as V · C · Uᵀ, the rows' powers of v by the coefficients by the columns' of u.
+
+    >>> h, w = 40, 60
+    >>> v, u = np.mgrid[0:h, 0:w]
+    >>> plane = 3.0 + 0.5 * u - 0.25 * v + 1e-3 * u * v  # a polynomial: nothing left
+    >>> bool(np.abs(smooth_residual(plane.ravel(), (h, w))).max() < 1e-9)
+    True
+    """
     h, w = shape
-    v, u = np.divmod(np.arange(h * w), w)
-    u, v = (u - w / 2) / (w / 2), (v - h / 2) / (h / 2)
-    known = np.isfinite(values)
-    grid = (np.arange(h * w) // w % stride == 0) & (np.arange(h * w) % stride == 0)
-    fit = np.flatnonzero(known & grid)
-    design = np.column_stack(list(_poly_terms(u[fit], v[fit], degree)))
-    coeffs, *_ = np.linalg.lstsq(design, values[fit], rcond=None)
-    smooth = np.zeros(h * w)
-    for c, term in zip(coeffs, _poly_terms(u, v, degree)):
-        smooth += c * term
-    return values - smooth
+    cu, cv = (np.arange(w) - w / 2) / (w / 2), (np.arange(h) - h / 2) / (h / 2)
+    known = np.isfinite(values).reshape(h, w)
+    grid = np.zeros((h, w), bool)
+    grid[::stride, ::stride] = True
+    rows, cols = np.nonzero(known & grid)
+    pu, pv = _powers(cu[cols], degree), _powers(cv[rows], degree)
+    terms = _exponents(degree)
+    design = np.column_stack([pu[a] * pv[b] for a, b in terms])
+    coeffs, *_ = np.linalg.lstsq(design, values.reshape(h, w)[rows, cols], rcond=None)
+    c = np.zeros((degree + 1, degree + 1))  # c[a, b]: the coefficient of u^a·v^b
+    c[tuple(np.transpose(terms))] = coeffs
+    smooth = _powers(cv, degree).T @ c.T @ _powers(cu, degree)
+    return values - smooth.ravel()
 
 
 def phase_lut(columns, tc: TaskConstraints, sensor: SensorConfig, size: int = LUT_SIZE,

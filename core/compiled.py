@@ -1,8 +1,9 @@
 """Compiled per-pixel code: how numba compiles it, and how a kernel runs over pixels on threads.
 
 Each formula of the instrument is written once, as a scalar function compiled by :func:`jit`.
-Γ's kernels call it inside their loops over pixels; :func:`ufunc` turns the same source into a
-numpy ufunc for callers that hold arrays (the planner, the tests). Compiled code is cached
+Γ's kernels call it inside their loops over pixels; a compiled loop over its arguments'
+columns, made a function over arrays by :func:`elementwise`, serves callers that hold arrays
+(the planner, the tests). Compiled code is cached
 on disk, so the compile cost is paid once per machine (and again after the source changes).
 """
 
@@ -10,6 +11,7 @@ from __future__ import annotations
 
 import concurrent.futures
 import hashlib
+import math
 import os
 from pathlib import Path
 
@@ -45,9 +47,37 @@ def jit(function):
     return numba.njit(cache=True, nogil=True, error_model="numpy")(function)
 
 
-def ufunc(scalar, arguments: int, result=numba.float64):
-    """A numpy ufunc of the compiled scalar function ``scalar`` (float64 in, ``result`` out)."""
-    return numba.vectorize([result(*[numba.float64] * arguments)], cache=True)(scalar.py_func)
+def elementwise(each, result=np.float64):
+    """A function over arrays of the compiled loop ``each(out, c)``, which fills ``out[i]``
+    from ``c[0][i], c[1][i], ...`` (a :func:`jit` loop calling a scalar formula).
+
+    The arguments broadcast against each other as a numpy ufunc's do and are computed in
+    float64: each is passed as a flat column of their broadcast shape, a view where it can
+    be (a scalar's has stride 0, so it takes no memory). The result, of dtype ``result``,
+    has that shape (a numpy scalar when all are scalars). A compiled loop is read from
+    numba's cache in milliseconds, where a numba ufunc builds its wrapper again at every
+    import (0.1-0.5 s each).
+
+    >>> @numba.njit  # (jit's cache needs a source file)
+    ... def _add_each(out, c):
+    ...     for i in range(out.size):
+    ...         out[i] = c[0][i] + c[1][i]
+    >>> add = elementwise(_add_each)
+    >>> add(np.arange(3.0), 10.0).tolist(), float(add(1.0, 2.0))
+    ([10.0, 11.0, 12.0], 3.0)
+    """
+    def apply(*values):
+        arrays = [np.asarray(value, np.float64) for value in values]
+        shape = np.broadcast_shapes(*(a.shape for a in arrays))
+        n = math.prod(shape)
+        columns = tuple(np.broadcast_to(a, shape).reshape(n) for a in arrays)
+        out = np.empty(n, result)
+        each(out, columns)
+        return out.reshape(shape) if shape else out.reshape(())[()]
+
+    apply.__name__ = apply.__qualname__ = each.__name__.removesuffix("_each")
+    apply.__doc__ = each.__doc__
+    return apply
 
 
 def in_ranges(kernel, n: int, *arguments) -> None:

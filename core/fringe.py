@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from core.compiled import jit, ufunc
+from core.compiled import elementwise, jit
 
 
 def shifts(steps: int) -> np.ndarray:
@@ -62,8 +62,24 @@ def modulation(sin_sum, cos_sum, steps, shots):
     return 2.0 / (steps * shots) * np.hypot(sin_sum, cos_sum)
 
 
-_wrapped = ufunc(wrapped_phase, 2)
-_modulation = ufunc(modulation, 4)
+@jit
+def _wrapped_each(out, c):
+    """:func:`wrapped_phase` at each element of the columns c."""
+    for i in range(out.size):
+        out[i] = wrapped_phase(c[0][i], c[1][i])
+
+
+_wrapped = elementwise(_wrapped_each)
+
+
+@jit
+def _modulation_each(out, c):
+    """:func:`modulation` at each element of the columns c."""
+    for i in range(out.size):
+        out[i] = modulation(c[0][i], c[1][i], c[2][i], c[3][i])
+
+
+_modulation = elementwise(_modulation_each)
 
 
 def unwrap(wrapped, counts):

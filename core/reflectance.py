@@ -7,7 +7,7 @@ import math
 
 import numpy as np
 
-from core.compiled import jit, ufunc
+from core.compiled import elementwise, jit
 from core.settings import need, setting
 
 
@@ -97,4 +97,12 @@ def phong_level(n_dot_l, n_dot_v, l_dot_v, distance_mm, ka, kd, ks, n, albedo, a
     return ka * albedo * ambient + falloff * direct
 
 
-_phong = ufunc(phong_level, 13)
+@jit
+def _phong_each(out, c):
+    """:func:`phong_level` at each element of the columns c."""
+    for i in range(out.size):
+        out[i] = phong_level(c[0][i], c[1][i], c[2][i], c[3][i], c[4][i], c[5][i], c[6][i],
+                             c[7][i], c[8][i], c[9][i], c[10][i], c[11][i], c[12][i])
+
+
+_phong = elementwise(_phong_each)

@@ -19,7 +19,7 @@ import numba
 import numpy as np
 from numba.extending import get_cython_function_address
 
-from core.compiled import jit, ufunc
+from core.compiled import elementwise, jit
 from core.constraints import TaskConstraints
 from core.reflectance import phong_level
 from core.settings import need, need_finite, setting
@@ -314,7 +314,14 @@ def blur_circle_px(depth_mm, focal_mm, focus_mm, aperture_mm, pitch_mm):
             / (depth_mm * (focus_mm - focal_mm)) / pitch_mm)
 
 
-_blur_circle = ufunc(blur_circle_px, 5)
+@jit
+def _blur_circle_each(out, c):
+    """:func:`blur_circle_px` at each element of the columns c."""
+    for i in range(out.size):
+        out[i] = blur_circle_px(c[0][i], c[1][i], c[2][i], c[3][i], c[4][i])
+
+
+_blur_circle = elementwise(_blur_circle_each)
 
 
 def modulation_transfer(frequency, blur_px) -> np.ndarray:
@@ -336,7 +343,14 @@ def pixel_and_disc_mtf(frequency, blur_px):
     return abs(box * disc)
 
 
-_modulation = ufunc(pixel_and_disc_mtf, 2)
+@jit
+def _modulation_each(out, c):
+    """:func:`pixel_and_disc_mtf` at each element of the columns c."""
+    for i in range(out.size):
+        out[i] = pixel_and_disc_mtf(c[0][i], c[1][i])
+
+
+_modulation = elementwise(_modulation_each)
 
 
 def intensity_sigma_dn(level_dn, sensor: SensorConfig, quantised: bool = True) -> np.ndarray:
@@ -357,7 +371,14 @@ def noise_sigma_dn(level_dn, read_variance, gain, rounding_variance):
     return np.sqrt(read_variance + max(level_dn, 0.0) * gain + rounding_variance)
 
 
-_noise = ufunc(noise_sigma_dn, 4)
+@jit
+def _noise_each(out, c):
+    """:func:`noise_sigma_dn` at each element of the columns c."""
+    for i in range(out.size):
+        out[i] = noise_sigma_dn(c[0][i], c[1][i], c[2][i], c[3][i])
+
+
+_noise = elementwise(_noise_each)
 
 
 def phase_sigma(modulation_dn, sigma_dn, steps: int, shots: int) -> np.ndarray:
@@ -371,7 +392,14 @@ def phase_noise(modulation_dn, sigma_dn, steps, shots):
     return np.sqrt(2.0) * sigma_dn / (np.sqrt(shots * steps) * modulation_dn)
 
 
-_phase_noise = ufunc(phase_noise, 4)
+@jit
+def _phase_noise_each(out, c):
+    """:func:`phase_noise` at each element of the columns c."""
+    for i in range(out.size):
+        out[i] = phase_noise(c[0][i], c[1][i], c[2][i], c[3][i])
+
+
+_phase_noise = elementwise(_phase_noise_each)
 
 
 def projector_light(normals, to_projector, to_camera, distance_mm, material: dict,
@@ -419,4 +447,12 @@ def projector_white(n_dot_l, n_dot_v, l_dot_v, distance_mm, kd, ks, n, albedo, l
                        level, level * (n + 2) / 2, reference_mm)
 
 
-_projector_white = ufunc(projector_white, 10)
+@jit
+def _projector_white_each(out, c):
+    """:func:`projector_white` at each element of the columns c."""
+    for i in range(out.size):
+        out[i] = projector_white(c[0][i], c[1][i], c[2][i], c[3][i], c[4][i], c[5][i], c[6][i],
+                                 c[7][i], c[8][i], c[9][i])
+
+
+_projector_white = elementwise(_projector_white_each)

@@ -11,7 +11,7 @@ import typing
 import numpy as np
 
 from core import fringe, sensor as instrument
-from core.compiled import in_ranges, jit, run_all, ufunc
+from core.compiled import elementwise, in_ranges, jit, run_all
 from core.scanner.illumination import _Light
 from core.sensor import SensorConfig
 
@@ -171,7 +171,14 @@ def _camera_dn(clean, z, full_dn, read_variance, gain):
     return np.rint(min(max(noisy, 0.0), full_dn))
 
 
-_camera_reading = ufunc(_camera_dn, 5)
+@jit
+def _camera_reading_each(out, c):
+    """:func:`_camera_dn` at each element of the columns c."""
+    for i in range(out.size):
+        out[i] = _camera_dn(c[0][i], c[1][i], c[2][i], c[3][i], c[4][i])
+
+
+_camera_reading = elementwise(_camera_reading_each)
 
 
 def _frame(clean, sensor: SensorConfig, rng) -> np.ndarray:
@@ -353,7 +360,14 @@ def _sums_gamma_kernel(index, pattern, shots, rng, reading, out):
                                   + np.sqrt(max(v_cc - v_sc ** 2 / v_ss, 0.0)) * z2)
 
 
-_fringe_levels = ufunc(instrument.fringe_level, 5)
+@jit
+def _fringe_levels_each(out, c):
+    """:func:`core.sensor.fringe_level` at each element of the columns c."""
+    for i in range(out.size):
+        out[i] = instrument.fringe_level(c[0][i], c[1][i], c[2][i], c[3][i], c[4][i])
+
+
+_fringe_levels = elementwise(_fringe_levels_each)
 
 
 def _display_images(light: _Light, sensor: SensorConfig, rng, shape, gamma: float = 1.0):

@@ -8,11 +8,10 @@ from __future__ import annotations
 import typing
 
 import cv2
-import numba
 import numpy as np
 
 from core import fringe, sensor as instrument
-from core.compiled import in_ranges, jit, ufunc
+from core.compiled import elementwise, in_ranges, jit
 from core.constraints import TaskConstraints
 from core.scanner.illumination import _Light, _dot3, _sensor_rays, _unit3
 from core.sensor import SensorConfig
@@ -266,7 +265,15 @@ def _pixel_cause(b_fine, residual, light, level, saturated, min_modulation_dn, m
     return VALID
 
 
-_causes = ufunc(_pixel_cause, 9, numba.uint8)
+@jit
+def _causes_each(out, c):
+    """:func:`_pixel_cause` at each element of the columns c."""
+    for i in range(out.size):
+        out[i] = _pixel_cause(c[0][i], c[1][i], c[2][i], c[3][i], c[4][i], c[5][i], c[6][i],
+                              c[7][i], c[8][i])
+
+
+_causes = elementwise(_causes_each, np.uint8)
 
 
 def _verdict(b_fine, residual, light, level, saturated, sensor: SensorConfig) -> np.ndarray:
@@ -405,4 +412,12 @@ def _true_cause(lit, peak, b_fine, depth, cos_camera, cos_projector, full_dn, mi
     return VALID
 
 
-_truths = ufunc(_true_cause, 12, numba.uint8)
+@jit
+def _truths_each(out, c):
+    """:func:`_true_cause` at each element of the columns c."""
+    for i in range(out.size):
+        out[i] = _true_cause(c[0][i], c[1][i], c[2][i], c[3][i], c[4][i], c[5][i], c[6][i],
+                             c[7][i], c[8][i], c[9][i], c[10][i], c[11][i])
+
+
+_truths = elementwise(_truths_each, np.uint8)
