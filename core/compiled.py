@@ -56,7 +56,7 @@ def elementwise(each, result=np.float64):
     be (a scalar's has stride 0, so it takes no memory). The result, of dtype ``result``,
     has that shape (a numpy scalar when all are scalars). A compiled loop is read from
     numba's cache in milliseconds, where a numba ufunc builds its wrapper again at every
-    import (0.1-0.5 s each).
+    import (0.1-0.85 s each).
 
     >>> @numba.njit  # (jit's cache needs a source file)
     ... def _add_each(out, c):

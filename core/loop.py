@@ -11,7 +11,6 @@ import collections
 import dataclasses
 import hashlib
 import math
-import os
 import pickle
 import threading
 import time
@@ -91,12 +90,13 @@ class _Setups:
 
     A file is named by the code's :func:`~core.plan_cache.fingerprint` and the key, written
     under a temporary name and renamed; files of other code go, and the least recently
-    used beyond ``files``. Threads that ask for one key at once wait for the first to
-    compute it (a class that presses "Plan V0" together computes f0 once).
+    used beyond ``max_bytes`` (:func:`~core.plan_cache.prune`, as for finished plans).
+    Threads that ask for one key at once wait for the first to compute it (a class that
+    presses "Plan V0" together computes f0 once).
     """
 
-    def __init__(self, size: int, folder: Path | None, files: int = 256):
-        self.size, self.folder, self.files = size, folder, files
+    def __init__(self, size: int, folder: Path | None, max_bytes: int = 64 * 2 ** 20):
+        self.size, self.folder, self.max_bytes = size, folder, max_bytes
         self._kept, self._lock = collections.OrderedDict(), threading.Lock()
         self._making: dict[str, threading.Lock] = {}  # key -> held while it is computed
 
@@ -123,44 +123,37 @@ class _Setups:
                 return setup, kept
         finally:
             with self._lock:
-                self._making.pop(key, None)
+                if self._making.get(key) is gate:
+                    del self._making[key]
 
     def _path(self, key: str) -> Path | None:
-        from core.plan_cache import fingerprint  # it reads the app's settings, and so this
+        # imported here: plan_cache reads the app's settings on import, which import this
+        from core.plan_cache import fingerprint
 
         return None if self.folder is None else \
-            Path(self.folder) / f"{fingerprint()[:10]}-{key}.pkl"
+            Path(self.folder) / f"setup-{fingerprint()[:10]}-{key}.pkl"
 
     def _read(self, key: str) -> Setup | None:
+        from core.plan_cache import read_kept
+
         path = self._path(key)
-        if path is None or not path.is_file():
-            return None
-        try:
-            setup = pickle.loads(path.read_bytes())
-            os.utime(path)  # used now: the last to be pruned
-        except Exception:  # cut short, or of another library version: computed again
-            path.unlink(missing_ok=True)
-            return None
-        for mask in (setup.sensor_measurable, setup.measurable):
-            mask.flags.writeable = False
+        setup = None if path is None else read_kept(path)
+        if setup is not None:
+            for mask in (setup.sensor_measurable, setup.measurable):
+                mask.flags.writeable = False
         return setup
 
     def _write(self, key: str, setup: Setup) -> None:
+        from core.plan_cache import prune, write_atomic
+
         path = self._path(key)
         if path is None:
             return
-        from core.plan_cache import write_atomic
-
         try:
             write_atomic(path, pickle.dumps(setup, protocol=pickle.HIGHEST_PROTOCOL))
         except OSError:  # a full or read-only disk: the setup is still kept in memory
             return
-        current = path.name.split("-")[0] + "-"
-        files = sorted(path.parent.glob("*.pkl"), key=lambda p: p.stat().st_mtime,
-                       reverse=True)
-        for old in [p for p in files if not p.name.startswith(current)] \
-                + [p for p in files if p.name.startswith(current)][self.files:]:
-            old.unlink(missing_ok=True)
+        prune(path.parent, self.max_bytes)
 
     def clear(self, files: bool = True) -> None:
         with self._lock:

@@ -94,9 +94,10 @@ def plan_name(part, values: dict, seed: int) -> str:
 
 
 def prune(folder: Path, max_bytes: int = MAX_BYTES) -> list[Path]:
-    """Delete the plans in ``folder`` that cannot be read again (made by other code or other
-    libraries: another :func:`fingerprint` in the name) and, of the rest, the least recently
-    used beyond ``max_bytes`` in all; the deleted files, in that order."""
+    """Delete the kept files in ``folder`` (finished plans, or :mod:`core.loop`'s setups)
+    that cannot be read again (made by other code or other libraries: another
+    :func:`fingerprint` in the name) and, of the rest, the least recently used beyond
+    ``max_bytes`` in all; the deleted files, in that order."""
     current = f"-{fingerprint()[:10]}-"
     plans = sorted(Path(folder).glob("*.pkl"), key=lambda p: p.stat().st_mtime, reverse=True)
     stale = [p for p in plans if current not in p.name]
@@ -124,6 +125,21 @@ def write_atomic(path: Path, data: bytes) -> None:
         raise
 
 
+def read_kept(path: Path):
+    """The object pickled in ``path``, which is marked used now (the last to be pruned); None
+    if there is none, or if it cannot be read (cut short, or written by other library
+    versions: then the file is deleted, and the caller computes it again)."""
+    if not path.is_file():
+        return None
+    try:
+        kept = pickle.loads(path.read_bytes())
+        os.utime(path)
+        return kept
+    except Exception:
+        path.unlink(missing_ok=True)
+        return None
+
+
 def finished(part, world, values: dict, seed: int = 0, folder: Path | None = FOLDER):
     """The finished, slimmed plan of ``part`` in ``world``: read from ``folder`` if it holds
     it, else planned (f0, then Γ, Λ, g_k to the switch K) and written there. ``folder`` None:
@@ -131,13 +147,8 @@ def finished(part, world, values: dict, seed: int = 0, folder: Path | None = FOL
     from core.loop import FeedbackLoop
 
     path = None if folder is None else Path(folder) / plan_name(part, values, seed)
-    if path is not None and path.is_file():
-        try:
-            loop = pickle.loads(path.read_bytes())
-            os.utime(path)  # used now: the last to be pruned
-            return loop
-        except Exception:  # a file of another library version, say: plan it again
-            path.unlink(missing_ok=True)
+    if path is not None and (loop := read_kept(path)) is not None:
+        return loop
     loop = FeedbackLoop(part, world, dict(values), seed=seed)
     loop.run()
     loop.slim()

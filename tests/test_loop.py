@@ -281,7 +281,7 @@ def test_a_plan_that_reuses_f0_and_its_measurable_surface_is_the_plan_computed_a
     part, world = load_sample("pillar")
     values = settings.parse_assignments(["tc.resolution_px=160x128", "loop.max_iter=1"])
     own_setups.mkdir()
-    (own_setups / "0123456789-of-other-code.pkl").write_bytes(b"")
+    (own_setups / "setup-0123456789-of-other-code.pkl").write_bytes(b"")
     fresh = FeedbackLoop(part, world, values, seed=4)
     again = FeedbackLoop(part, world, values, seed=4)
     other = FeedbackLoop(part, world, {**values, "loop.w": 0.5, "world.pose_error_mm": 0.05},
@@ -291,7 +291,7 @@ def test_a_plan_that_reuses_f0_and_its_measurable_surface_is_the_plan_computed_a
             closer.setup_reused) == (False, True, True, False)
     # one file per setup, for any process; a file of other code is deleted
     assert len(list(own_setups.glob("*.pkl"))) == 2
-    assert not (own_setups / "0123456789-of-other-code.pkl").exists()
+    assert not (own_setups / "setup-0123456789-of-other-code.pkl").exists()
     forget_setups(files=False)  # as a new process: nothing in memory, the files there
     read = FeedbackLoop(part, world, values, seed=4)
     assert read.setup_reused and not read.measurable.flags.writeable
