@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import dataclasses
 import difflib
+import functools
 import importlib
 import math
 import tomllib
@@ -101,7 +102,13 @@ def section_class(section: str) -> type:
 
 
 def declarations() -> dict[str, Declaration]:
-    """Every setting, by dotted name, in declaration order."""
+    """Every setting, by dotted name, in declaration order (a copy of the registry, read
+    from the section classes once per process)."""
+    return dict(_declared())
+
+
+@functools.cache
+def _declared() -> dict[str, Declaration]:
     out = {}
     for section in SECTIONS:
         cls = section_class(section)

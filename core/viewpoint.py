@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import math
 
 import numpy as np
 
@@ -44,23 +45,32 @@ class Viewpoint:
     cause: str = "initial"
 
     def __post_init__(self):
-        position = np.asarray(self.position, float)
-        direction = np.asarray(self.direction, float)
-        up = np.asarray(self.up, float)
-        for name, v in (("position", position), ("direction", direction), ("up", up)):
-            if v.shape != (3,) or not np.isfinite(v).all():
-                raise InputError(f"viewpoint {name} must be three finite numbers (got {v!r})")
-        norm = np.linalg.norm(direction)
+        # the three vectors read and checked as one (3, 3) array: the planner makes tens of
+        # thousands of candidate views, each validated here
+        try:
+            vectors = np.array((self.position, self.direction, self.up), float)
+        except ValueError:  # a vector of another length: the message below names it
+            vectors = None
+        # a sum is finite where every term is (or an overflow: then the loop finds nothing)
+        if vectors is None or vectors.shape != (3, 3) or not math.isfinite(vectors.sum()):
+            for name in ("position", "direction", "up"):
+                v = np.asarray(getattr(self, name), float)
+                if v.shape != (3,) or not np.isfinite(v).all():
+                    raise InputError(f"viewpoint {name} must be three finite numbers "
+                                     f"(got {v!r})")
+        position, direction, up = vectors
+        norm = math.sqrt(direction @ direction)
         if norm < 1e-9:
             raise InputError("viewpoint direction must not be the zero vector; give the way the "
                              "camera looks, e.g. 0,0,-1 to look straight down")
         direction = direction / norm
         up = up - (up @ direction) * direction  # keep only the part perpendicular to v
-        if np.linalg.norm(up) < 1e-6:
+        up_norm = math.sqrt(up @ up)
+        if up_norm < 1e-6:
             raise InputError("viewpoint up vector must not be parallel to its direction; pick an "
                              "up vector across the view")
-        up = up / np.linalg.norm(up)
-        if not (np.isfinite(self.standoff_mm) and self.standoff_mm > 0):
+        up = up / up_norm
+        if not (math.isfinite(self.standoff_mm) and self.standoff_mm > 0):
             raise InputError(f"viewpoint standoff must be positive (got {self.standoff_mm!r} mm)")
         if not (isinstance(self.shots, (int, np.integer)) and 1 <= self.shots <= 256):
             raise InputError(f"shots per viewpoint must be a whole number from 1 to 256 "

@@ -3,6 +3,7 @@ with limits, slim plans that step on as before, finished plans kept on disk, bou
 
 import os
 import pickle
+import runpy
 import subprocess
 import sys
 import threading
@@ -115,6 +116,14 @@ def test_an_upload_is_loaded_in_a_child_within_its_time_and_triangle_limits():
     with pytest.raises(InputError, match="took over 0.05 s and was stopped"):
         load_isolated(fine, name="sphere", file_type="stl", timeout_s=0.05)
     assert time.perf_counter() - start < 10
+
+
+def test_a_child_of_the_server_runs_none_of_the_app():
+    # the server's __main__ is app.py; multiprocessing's children (uploads, Dask workers)
+    # run it as __mp_main__ before their work (runpy.run_path, as multiprocessing.spawn
+    # does): before, every child imported Streamlit and ran the Part page, 1-3 s each
+    names = runpy.run_path(str(Path(__file__).parent.parent / "app.py"), run_name="__mp_main__")
+    assert not {name for name in names if not name.startswith("__")}, sorted(names)
 
 
 @pytest.fixture(scope="module")

@@ -40,6 +40,7 @@ from core.planning.initial import patch_axes, tiles
 from core.reflectance import PhongMaterial, reflect
 from core.sensor import SensorConfig
 from core.viewpoint import Viewpoint, sensor_frame
+from core.voxels import packed_rows
 
 SAME_POSITION_MM, SAME_DIRECTION_DEG = 20.0, 5.0
 
@@ -64,7 +65,7 @@ def clusters(surf: Surface, samples: np.ndarray, cause: str, eps_mm: float,
         return []
     # DBSCAN's memory grows with density: keep one sample per voxel of half the radius
     voxel = np.floor(surf.points[samples] / (eps_mm / 2)).astype(np.int64)
-    representative = np.unique(voxel, axis=0, return_index=True)[1]
+    representative = np.unique(packed_rows(voxel), return_index=True)[1]
     thin = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(surf.points[samples[representative]]))
     labels = np.asarray(thin.cluster_dbscan(eps=eps_mm, min_points=min_points))
     if (labels < 0).all():  # only scattered defects: let each neighbourhood be a cluster
