@@ -23,10 +23,11 @@ run: setup-run
 # Γ's kernels compiled once into numba's cache (a second when it holds them), so the workers,
 # servers and command lines the suite starts together do not each compile them; then two
 # workers (pytest-xdist), a test file each at a time: a file's shared fixtures (a server,
-# a class of students, a Dask cluster) stay in one process
+# a class of students, a Dask cluster) stay in one process; the longest files go first
+# (tests/conftest.py), so both workers end together
 test: setup-test
 	$(PY) -m core.warm
-	$(PY) -m pytest -q -n 2 --dist loadfile
+	$(PY) -m pytest -q -n 2 --dist loadfile --no-loadscope-reorder
 
 bench: setup-run
 	$(PY) benchmarks/bench_part.py

@@ -19,6 +19,7 @@ from core.samples import load_sample
 from core.scanner import build_world_scene, measure
 from core.sensor import SensorConfig
 from core.viewpoint import looking_at
+from tests.plans import planned
 
 SMALL = settings.parse_assignments(["tc.resolution_px=320x256"])
 STOPS = {"converged", "max_iterations", "no_new_viewpoints"}
@@ -27,13 +28,8 @@ STOPS = {"converged", "max_iterations", "no_new_viewpoints"}
 @pytest.fixture(scope="module")
 def runs():
     """Each sample planned once, at defaults but for the resolution."""
-    out = {}
-    for name in ("pillar", "step_block", "glossy_dome", "two_tone_plate"):
-        part, world = load_sample(name)
-        loop = FeedbackLoop(part, world, SMALL, seed=1)
-        loop.run()
-        out[name] = loop
-    return out
+    return {name: planned(name, SMALL, 1)
+            for name in ("pillar", "step_block", "glossy_dome", "two_tone_plate")}
 
 
 def test_every_sample_stops_with_a_documented_reason(runs):
@@ -242,15 +238,16 @@ def test_the_view_count_does_not_follow_the_noise_seed(own_setups):
     # v_k reads the surface, not the robot's pose offsets between views, so the seed of the
     # noise and the pose error leaves the plan's size within ±25 % of its median (issue 16)
     part, world = load_sample("pillar")
-    values = settings.parse_assignments(["tc.resolution_px=320x256"])
     counts, first = [], set()
     for seed in (0, 1, 2):
         forget_setups()  # each f0 computed, not reused: the same whatever the seed
-        loop = FeedbackLoop(part, world, values, seed=seed)
-        loop.run()
+        fresh = FeedbackLoop(part, world, SMALL, seed=seed)
+        assert not fresh.setup_reused
+        loop = planned("pillar", SMALL, seed)  # the whole plan, shared with other tests
         assert loop.stop["reason"] == "converged" and loop.records[-1].q < 0.025, seed
         counts.append(len(loop.viewpoints))
-        first.add(tuple(tuple(np.round(v.position, 6)) for v in loop.viewpoints if v.k == 0))
+        for views in (fresh.viewpoints, loop.viewpoints):
+            first.add(tuple(tuple(np.round(v.position, 6)) for v in views if v.k == 0))
     assert len(first) == 1  # f0 is the same plan whatever the seed
     median = np.median(counts)
     assert all(abs(c - median) <= 0.25 * median for c in counts), counts

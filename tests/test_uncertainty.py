@@ -11,13 +11,12 @@ from core.evaluator import Fused, scan_disagreement, sigma_along_m
 from core.loop import FeedbackLoop
 from core.registration import align_jointly
 from core.samples import load_sample
+from tests.plans import planned
 
 
 def budget_of(name, seed, extra=()):
     part, world = load_sample(name)
-    values = settings.parse_assignments(["tc.resolution_px=320x256", *extra])
-    loop = FeedbackLoop(part, world, values, seed=seed)
-    loop.run()
+    loop = planned(name, settings.parse_assignments(["tc.resolution_px=320x256", *extra]), seed)
     k = len(loop.records)
     _, emap, _ = inspect(loop.surf.mesh, loop.cloud_at(k), None, part.placement,
                          sigma=loop.sigma_at(k))
