@@ -4,3 +4,7 @@ The modules follow the paper's symbols: ``part`` (M, Eqn 2.1), ``constraints`` (
 ``reflectance`` (Phong, Eqn 2.11), ``world`` (the simulated as-built truth), ``settings`` (every
 dotted setting, declared once).
 """
+
+from core.deferred import defer_plotly_viewer
+
+defer_plotly_viewer()  # Open3D's plotly viewer (plotly, Dash) loads when first used

@@ -277,6 +277,37 @@ class JointAlignment:
         return np.sqrt(np.maximum(out, 0.0))
 
 
+def _scan_pairs(seen: np.ndarray) -> tuple[scipy.sparse.csr_matrix, np.ndarray]:
+    """The samples each two scans share, for the coupling terms of :func:`align_jointly`.
+
+    ``seen`` (N, m) bool: scan s has sample j. Returns a sparse (N², m) matrix with an entry
+    at row s·N + t, column j for every scan pair (s, t) of sample j (s = t too), its values
+    to be set (``data``), and (2, nnz) int, the s and t of each entry, in ``data``'s order.
+    With values W_sj W_tj / T_j, its product with the samples' J_jᵀ J_j (m, 36) is every
+    block Σ_j W_sj W_tj / T_j J_jᵀ J_j at once: one pass over the Σ_j c_j² pairs (c_j scans
+    have sample j), where a product of two (N, m) matrices per entry of the 6 × 6 block
+    went over every sample 21 times.
+    """
+    count, m = seen.shape
+    sample, scan = np.nonzero(seen.T)  # by sample, then scan
+    per_sample = np.bincount(sample, minlength=m)
+    start = np.concatenate([[0], np.cumsum(per_sample)[:-1]])
+    repeat = per_sample[sample]  # each entry pairs with every entry of its sample
+    first = np.repeat(np.arange(len(sample)), repeat)
+    within = np.arange(len(first)) - np.repeat(np.cumsum(repeat) - repeat, repeat)
+    second = start[sample[first]] + within
+    s, t, j = scan[first], scan[second], sample[first]
+    row = s * count + t
+    # by row, the samples in order within each (they come by sample): a stable sort, the
+    # radix sort of small integers when the rows fit them
+    order = np.argsort(row.astype(np.int16) if count * count <= 2 ** 15 else row, kind="stable")
+    pairs = scipy.sparse.csr_matrix(
+        (np.zeros(len(order)), j[order],
+         np.concatenate([[0], np.cumsum(np.bincount(row, minlength=count * count))])),
+        shape=(count * count, m))
+    return pairs, np.stack([s[order], t[order]])
+
+
 def align_jointly(points: np.ndarray, normals: np.ndarray, heights: np.ndarray,
                   weights: np.ndarray, origins: np.ndarray, *, prior_mm: float = 0.03,
                   prior_deg: float = 0.003, min_overlap: int = 30, iterations: int = 4,
@@ -361,17 +392,15 @@ def align_jointly(points: np.ndarray, normals: np.ndarray, heights: np.ndarray,
     h = np.nan_to_num(heights[:, index])
     w = weights[:, index].copy()
     base_w = w.copy()
+    pairs, pair_scans = _scan_pairs(base_w > 0)
     for _ in range(iterations):  # IRLS with Tukey's biweight on each scan's residual
         total = w.sum(axis=0)
         share = np.divide(w, total, out=np.zeros_like(w), where=total > 0)
         # the normal matrix: Σ_j (diag(W_j) − W_j W_jᵀ / T_j) ⊗ J_jᵀ J_j, plus the prior
         diagonal = np.einsum("sj,jkl->skl", w, outer)
-        scaled = scipy.sparse.csr_matrix(share * np.sqrt(total))  # W_sj / √T_j
-        coupled = np.zeros((count, count, 6, 6))
-        for k in range(6):
-            for l in range(k, 6):
-                block = (scaled.multiply(outer[:, k, l][None]) @ scaled.T).toarray()
-                coupled[:, :, k, l] = coupled[:, :, l, k] = block
+        scaled = share * np.sqrt(total)  # W_sj / √T_j
+        pairs.data = scaled[pair_scans[0], pairs.indices] * scaled[pair_scans[1], pairs.indices]
+        coupled = (pairs @ outer.reshape(-1, 36)).reshape(count, count, 6, 6)
         normal = -coupled
         normal[np.arange(count), np.arange(count)] += diagonal
         normal = normal.transpose(0, 2, 1, 3).reshape(6 * count, 6 * count) + prior_info

@@ -44,25 +44,25 @@ def test_viz_depends_on_core_only_and_never_on_the_pages():
 
 
 def test_importing_every_module_of_core_brings_in_no_app_layer():
-    # in a fresh interpreter: streamlit and viz stay out, and plotly comes in only as far as
-    # Open3D itself brings it (open3d.visualization imports plotly and dash on import)
+    # in a fresh interpreter: streamlit, viz, plotly and Dash stay out, Open3D's plotly
+    # viewer too, which loads at its first use (core.deferred)
     names = [p.relative_to(ROOT).with_suffix("").as_posix().replace("/", ".")
              for p in modules("core")]
     names = [n.removesuffix(".__init__") for n in names]
     script = (
         "import importlib, json, sys\n"
-        "import open3d\n"
-        "before = {m for m in sys.modules if m.split('.')[0] == 'plotly'}\n"
         f"for name in {names!r}:\n"
         "    importlib.import_module(name)\n"
+        "import numpy, open3d\n"
         "top = {m.split('.')[0] for m in sys.modules}\n"
-        "after = {m for m in sys.modules if m.split('.')[0] == 'plotly'}\n"
-        "print(json.dumps({'streamlit': 'streamlit' in top, 'viz': 'viz' in top,\n"
-        "                  'pages': 'pages' in top, 'plotly_more': sorted(after - before),\n"
-        "                  'modules': len(sys.modules)}))\n")
+        "seen = {name: name in top for name in\n"
+        "        ('streamlit', 'viz', 'pages', 'plotly', 'dash', 'open3d')}\n"
+        "cloud = open3d.geometry.PointCloud(open3d.utility.Vector3dVector(numpy.eye(3)))\n"
+        "seen['figure'] = type(open3d.visualization.get_plotly_fig([cloud])).__name__\n"
+        "print(json.dumps(seen))\n")
     result = subprocess.run([sys.executable, "-c", script], cwd=ROOT, capture_output=True,
                             text=True, timeout=300)
     assert result.returncode == 0, result.stderr
     seen = json.loads(result.stdout.strip().splitlines()[-1])
-    assert not seen["streamlit"] and not seen["viz"] and not seen["pages"], seen
-    assert seen["plotly_more"] == [], seen
+    assert seen == {"streamlit": False, "viz": False, "pages": False, "plotly": False,
+                    "dash": False, "open3d": True, "figure": "Figure"}, seen
