@@ -281,28 +281,29 @@ def _scan_pairs(seen: np.ndarray) -> tuple[scipy.sparse.csr_matrix, np.ndarray]:
     """The samples each two scans share, for the coupling terms of :func:`align_jointly`.
 
     ``seen`` (N, m) bool: scan s has sample j. Returns a sparse (N², m) matrix with an entry
-    at row s·N + t, column j for every scan pair (s, t) of sample j (s = t too), its values
-    to be set (``data``), and (2, nnz) int, the s and t of each entry, in ``data``'s order.
+    at row s·N + t, column j for every pair s ≤ t of the scans that have sample j, its values
+    to be set (``data``), and (2, nnz) int32, the s and t of each entry in ``data``'s order.
     With values W_sj W_tj / T_j, its product with the samples' J_jᵀ J_j (m, 36) is every
-    block Σ_j W_sj W_tj / T_j J_jᵀ J_j at once: one pass over the Σ_j c_j² pairs (c_j scans
-    have sample j), where a product of two (N, m) matrices per entry of the 6 × 6 block
-    went over every sample 21 times.
+    block Σ_j W_sj W_tj / T_j J_jᵀ J_j with s ≤ t at once, one pass over the pairs (about
+    c_j²/2 for the c_j scans that have sample j: 16 bytes each), where a product of two
+    (N, m) matrices for each entry of the 6 × 6 block went over every sample 21 times.
     """
     count, m = seen.shape
-    sample, scan = np.nonzero(seen.T)  # by sample, then scan
+    sample, scan = np.nonzero(seen.T)  # by sample, then scan: each sample's scans together
     per_sample = np.bincount(sample, minlength=m)
     start = np.concatenate([[0], np.cumsum(per_sample)[:-1]])
-    repeat = per_sample[sample]  # each entry pairs with every entry of its sample
-    first = np.repeat(np.arange(len(sample)), repeat)
-    within = np.arange(len(first)) - np.repeat(np.cumsum(repeat) - repeat, repeat)
-    second = start[sample[first]] + within
-    s, t, j = scan[first], scan[second], sample[first]
+    repeat = per_sample[sample] - (np.arange(len(sample)) - start[sample])  # itself and after
+    first = np.repeat(np.arange(len(sample), dtype=np.int32), repeat)
+    second = first + (np.arange(len(first), dtype=np.int32)
+                      - np.repeat((np.cumsum(repeat) - repeat).astype(np.int32), repeat))
+    s, t = scan[first].astype(np.int32), scan[second].astype(np.int32)
+    del second
     row = s * count + t
     # by row, the samples in order within each (they come by sample): a stable sort, the
-    # radix sort of small integers when the rows fit them
+    # radix sort of small integers where the rows fit them
     order = np.argsort(row.astype(np.int16) if count * count <= 2 ** 15 else row, kind="stable")
     pairs = scipy.sparse.csr_matrix(
-        (np.zeros(len(order)), j[order],
+        (np.zeros(len(order)), sample[first][order].astype(np.int32),
          np.concatenate([[0], np.cumsum(np.bincount(row, minlength=count * count))])),
         shape=(count * count, m))
     return pairs, np.stack([s[order], t[order]])
@@ -400,7 +401,9 @@ def align_jointly(points: np.ndarray, normals: np.ndarray, heights: np.ndarray,
         diagonal = np.einsum("sj,jkl->skl", w, outer)
         scaled = share * np.sqrt(total)  # W_sj / √T_j
         pairs.data = scaled[pair_scans[0], pairs.indices] * scaled[pair_scans[1], pairs.indices]
-        coupled = (pairs @ outer.reshape(-1, 36)).reshape(count, count, 6, 6)
+        upper = (pairs @ outer.reshape(-1, 36)).reshape(count, count, 6, 6)  # s ≤ t
+        coupled = upper + upper.transpose(1, 0, 2, 3)  # block (t, s) is block (s, t)
+        coupled[np.arange(count), np.arange(count)] -= upper[np.arange(count), np.arange(count)]
         normal = -coupled
         normal[np.arange(count), np.arange(count)] += diagonal
         normal = normal.transpose(0, 2, 1, 3).reshape(6 * count, 6 * count) + prior_info
