@@ -15,6 +15,7 @@ import importlib.abc
 import importlib.machinery
 import importlib.util
 import sys
+import threading
 
 VIEWER = "open3d.visualization.draw_plotly"
 NAMES = ("get_plotly_fig", "draw_plotly", "draw_plotly_server")  # what Open3D imports of it
@@ -25,15 +26,21 @@ class _Loader(importlib.abc.Loader):
 
     def __init__(self, spec: importlib.machinery.ModuleSpec):
         self.spec = spec
-        self.loaded = False
+        self.loaded = self.loading = False
+        self.lock = threading.RLock()  # a second thread waits for the first one's load
 
     def create_module(self, spec):
         return None
 
     def real(self, module):
-        if not self.loaded:
-            self.loaded = True
-            self.spec.loader.exec_module(module)  # plotly and Dash, now
+        with self.lock:
+            if not (self.loaded or self.loading):
+                self.loading = True  # what the real module's code asks of itself meanwhile
+                try:
+                    self.spec.loader.exec_module(module)  # plotly and Dash, now
+                    self.loaded = True
+                finally:
+                    self.loading = False
         return module
 
     def exec_module(self, module):
@@ -48,7 +55,7 @@ class _Loader(importlib.abc.Loader):
             setattr(module, name, deferred(name))
 
         def missing(name):
-            if self.loaded or name.startswith("__"):
+            if self.loaded or self.loading or name.startswith("__"):
                 raise AttributeError(f"module {VIEWER!r} has no attribute {name!r}")
             return getattr(self.real(module), name)
         module.__getattr__ = missing

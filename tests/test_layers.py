@@ -58,11 +58,15 @@ def test_importing_every_module_of_core_brings_in_no_app_layer():
         "seen = {name: name in top for name in\n"
         "        ('streamlit', 'viz', 'pages', 'plotly', 'dash', 'open3d')}\n"
         "cloud = open3d.geometry.PointCloud(open3d.utility.Vector3dVector(numpy.eye(3)))\n"
-        "seen['figure'] = type(open3d.visualization.get_plotly_fig([cloud])).__name__\n"
+        "from concurrent.futures import ThreadPoolExecutor\n"
+        "with ThreadPoolExecutor(3) as pool:  # three first uses at once: one load\n"
+        "    figures = list(pool.map(lambda _: open3d.visualization.get_plotly_fig([cloud]),\n"
+        "                            range(3)))\n"
+        "seen['figures'] = sorted({type(f).__name__ for f in figures})\n"
         "print(json.dumps(seen))\n")
     result = subprocess.run([sys.executable, "-c", script], cwd=ROOT, capture_output=True,
                             text=True, timeout=300)
     assert result.returncode == 0, result.stderr
     seen = json.loads(result.stdout.strip().splitlines()[-1])
     assert seen == {"streamlit": False, "viz": False, "pages": False, "plotly": False,
-                    "dash": False, "open3d": True, "figure": "Figure"}, seen
+                    "dash": False, "open3d": True, "figures": ["Figure"]}, seen
