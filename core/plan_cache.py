@@ -12,6 +12,7 @@ renamed, so a plan killed half-way leaves nothing that looks finished. The folde
 
 from __future__ import annotations
 
+import fcntl
 import functools
 import hashlib
 import importlib.metadata
@@ -140,21 +141,35 @@ def read_kept(path: Path):
         return None
 
 
-def finished(part, world, values: dict, seed: int = 0, folder: Path | None = FOLDER):
-    """The finished, slimmed plan of ``part`` in ``world``: read from ``folder`` if it holds
-    it, else planned (f0, then Γ, Λ, g_k to the switch K) and written there. ``folder`` None:
-    no disk."""
+def finished(part, world, values: dict, seed: int = 0, folder: Path | None = FOLDER,
+             slim: bool = True):
+    """The finished plan of ``part`` in ``world`` (slimmed: :meth:`~core.loop.FeedbackLoop.
+    slim`; whole, every scan kept, with ``slim`` False): read from ``folder`` if it holds it,
+    else planned (f0, then Γ, Λ, g_k to the switch K) and written there. A process or thread
+    that asks for a plan being planned waits for it on the plan's lock file, then reads it.
+    ``folder`` None: no disk."""
+    if folder is None:
+        return _planned(part, world, values, seed, slim)
+    path = Path(folder) / plan_name(part, values, seed)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with open(path.with_suffix(".lock"), "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)  # released when the file closes
+        if (loop := read_kept(path)) is not None:
+            return loop
+        loop = _planned(part, world, values, seed, slim)
+        write_atomic(path, pickle.dumps(loop, protocol=pickle.HIGHEST_PROTOCOL))
+    for gone in prune(path.parent):
+        gone.with_suffix(".lock").unlink(missing_ok=True)
+    return loop
+
+
+def _planned(part, world, values: dict, seed: int, slim: bool):
     from core.loop import FeedbackLoop
 
-    path = None if folder is None else Path(folder) / plan_name(part, values, seed)
-    if path is not None and (loop := read_kept(path)) is not None:
-        return loop
     loop = FeedbackLoop(part, world, dict(values), seed=seed)
     loop.run()
-    loop.slim()
-    if path is not None:
-        write_atomic(path, pickle.dumps(loop, protocol=pickle.HIGHEST_PROTOCOL))
-        prune(path.parent)
+    if slim:
+        loop.slim()
     return loop
 
 

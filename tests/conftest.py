@@ -9,6 +9,8 @@ seconds are each file's share of a cold run (plans recomputed) on the 2-core mac
 order only: a stale figure costs balance, never a result.
 """
 
+import collections
+
 SECONDS = {
     "tests/test_screenshots.py": 175,
     "tests/test_app.py": 137,
@@ -36,8 +38,7 @@ SECONDS = {
 
 
 def pytest_collection_modifyitems(session, config, items):
-    count: dict[str, int] = {}
-    for item in items:
-        count[item.nodeid.split("::")[0]] = count.get(item.nodeid.split("::")[0], 0) + 1
-    weight = {path: SECONDS.get(path, n) for path, n in count.items()}
-    items.sort(key=lambda item: -weight[item.nodeid.split("::")[0]])  # stable: a file's order kept
+    count = collections.Counter(item.path for item in items)
+    weight = {path: SECONDS.get(path.relative_to(config.rootpath).as_posix(), n)
+              for path, n in count.items()}
+    items.sort(key=lambda item: -weight[item.path])  # stable: a file's order kept
