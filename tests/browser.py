@@ -21,11 +21,13 @@ CHROMIUM = "/usr/bin/chromium"
 SHOTS = ROOT / "out" / "screenshots"
 # WebGL on Mesa's llvmpipe through ANGLE (libgl1-mesa-dri, which `make test` installs): the
 # same pictures as Chromium's own SwiftShader for about 40 % less CPU (RESULTS.md), drawn
-# without multisampling (a third less GPU-process CPU on top of STILL; edges are aliased)
+# without multisampling (a third less GPU-process CPU on top of STILL; edges are aliased);
+# the page composited by Chromium's software compositor rather than through GL on llvmpipe
+# (WebGL stays on the GPU process): the screenshot file's Chromium a quarter less CPU
 LAUNCH_ARGS = ["--no-sandbox", "--disable-background-networking", "--disable-component-update",
                "--disable-sync", "--no-first-run", "--use-angle=gl-egl",
                "--ignore-gpu-blocklist", "--enable-gpu", "--webgl-antialiasing-mode=none",
-               "--webgl-msaa-sample-count=0"]
+               "--webgl-msaa-sample-count=0", "--disable-gpu-compositing"]
 # a browser that draws no 3D composites in software too: no GPU process on llvmpipe at all
 NO_3D = ["--disable-3d-apis", "--disable-gpu"]
 
