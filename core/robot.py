@@ -1041,16 +1041,10 @@ def reach(viewpoint: Viewpoint, settings: RobotSettings | None = None, mesh=None
     if table_z is not None and sensor_collides(viewpoint, None, settings, table_z):
         return unreachable("collision of the sensor with the table or the pedestal")
     m = robot.model
-    flange_from_sensor = tool_transform(settings)
+    sensor_from_flange, last_only = _tool_inverse(robot, settings)
     base_from_sensor = sensor_frame(viewpoint)
     low, high = m.lowerPositionLimit, m.upperPositionLimit
-    step = settings.roll_step_deg
-    angles = [0.0] + ([s * k * step for k in range(1, int(180 / step) + 1) for s in (1, -1)]
-                      if rolls else [])
-    # with the camera on the flange's axis and the last joint rolling the flange about it, a
-    # roll turns the last joint alone: it helps only where that joint's limit is what fails
-    last_only = robot.roll_is_last_joint and np.allclose(flange_from_sensor[:2, 3], 0) and abs(
-        flange_from_sensor[2, 2]) > 1 - 1e-9
+    angles, turns = _roll_turns(settings.roll_step_deg, rolls)
     violated = np.zeros(m.nq, int)
     any_solution = singular = False
     blocked = None
@@ -1060,11 +1054,10 @@ def reach(viewpoint: Viewpoint, settings: RobotSettings | None = None, mesh=None
             turned = sensor_hits(base_from_sensor @ _z_turns(angles), settings, mesh, table_z)
         if roll and turned[k]:
             continue  # turned, the sensor body meets the part or the table
-        turn = np.eye(4)
-        turn[:3, :3] = pin.utils.rotate("z", math.radians(roll))
-        flange = base_from_sensor @ turn @ np.linalg.inv(flange_from_sensor)
+        flange = base_from_sensor @ turns[k] @ sensor_from_flange
         flange[:3, 3] /= 1000.0  # mm -> m
-        if np.linalg.norm(flange[:3, 3] - robot.shoulder_m) > robot.reach_m + 1e-3:
+        gap = flange[:3, 3] - robot.shoulder_m
+        if math.sqrt(gap @ gap) > robot.reach_m + 1e-3:  # the norm, as np.linalg.norm has it
             if roll == 0.0 and not rolls:
                 return unreachable("beyond reach")
             continue
@@ -1108,6 +1101,41 @@ def reach(viewpoint: Viewpoint, settings: RobotSettings | None = None, mesh=None
                            "of 0)" if robot.name == "puma560" else
                            f"wrist singularity (within {settings.wrist_singular_deg:g}° of one)")
     return unreachable(f"joint limit of joint {int(np.argmax(violated)) + 1}")
+
+
+def _tool_inverse(robot: Arm, settings: RobotSettings) -> tuple[np.ndarray, bool]:
+    """Sensor-from-flange (4, 4) mm, and whether a roll about the view axis turns the last
+    joint alone: the camera on the flange's axis, looking along it, and the arm's last joint
+    rolling the flange about that axis (it then helps only where that joint's limit fails).
+    Read-only; computed once per arm and tool."""
+    return _tool_inverse_of(robot.roll_is_last_joint, settings.tool_xyz_mm,
+                            settings.tool_rpy_deg)
+
+
+@functools.lru_cache(maxsize=16)
+def _tool_inverse_of(roll_is_last_joint: bool, tool_xyz_mm, tool_rpy_deg):
+    flange_from_sensor = tool_transform(RobotSettings(tool_xyz_mm=tool_xyz_mm,
+                                                      tool_rpy_deg=tool_rpy_deg))
+    inverse = np.linalg.inv(flange_from_sensor)
+    inverse.flags.writeable = False
+    last_only = roll_is_last_joint and bool(np.abs(flange_from_sensor[:2, 3]).max() <= 1e-8) \
+        and abs(flange_from_sensor[2, 2]) > 1 - 1e-9
+    return inverse, last_only
+
+
+@functools.lru_cache(maxsize=16)
+def _roll_turns(step_deg: float, rolls: bool) -> tuple[tuple, tuple]:
+    """The rolls :func:`reach` tries in turn (deg: 0, then ±step, ±2 step, … to ±180° with
+    ``rolls``) and each one's turn about z (4, 4), read-only; computed once per step."""
+    angles = [0.0] + ([s * k * step_deg for k in range(1, int(180 / step_deg) + 1)
+                       for s in (1, -1)] if rolls else [])
+    turns = []
+    for roll in angles:
+        turn = np.eye(4)
+        turn[:3, :3] = pin.utils.rotate("z", math.radians(roll))
+        turn.flags.writeable = False
+        turns.append(turn)
+    return tuple(angles), tuple(turns)
 
 
 def _z_turns(angles_deg) -> np.ndarray:
