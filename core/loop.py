@@ -8,6 +8,7 @@ it one iteration at a time (the app does) or run it to the switch K.
 from __future__ import annotations
 
 import collections
+import contextlib
 import dataclasses
 import hashlib
 import math
@@ -91,8 +92,10 @@ class _Setups:
     A file is named by the code's :func:`~core.plan_cache.fingerprint` and the key, written
     under a temporary name and renamed; files of other code go, and the least recently
     used beyond ``max_bytes`` (:func:`~core.plan_cache.prune`, as for finished plans).
-    Threads that ask for one key at once wait for the first to compute it (a class that
-    presses "Plan V0" together computes f0 once).
+    Threads and processes that ask for one key at once wait for the first to compute it (a
+    class that presses "Plan V0" together computes f0 once; so do a sweep's workers given
+    points that differ only in their loop settings): a process holds the key's lock file
+    (:func:`~core.plan_cache.held`) while it computes.
     """
 
     def __init__(self, size: int, folder: Path | None, max_bytes: int = 64 * 2 ** 20):
@@ -111,11 +114,12 @@ class _Setups:
                     if key in self._kept:
                         self._kept.move_to_end(key)
                         return self._kept[key], True
-                setup = self._read(key)
-                kept = setup is not None
-                if setup is None:
-                    setup = make()
-                    self._write(key, setup)
+                with self._held(key):  # another process computing it: wait, then read it
+                    setup = self._read(key)
+                    kept = setup is not None
+                    if setup is None:
+                        setup = make()
+                        self._write(key, setup)
                 with self._lock:
                     self._kept[key] = setup
                     while len(self._kept) > self.size:
@@ -133,6 +137,12 @@ class _Setups:
         return None if self.folder is None else \
             Path(self.folder) / f"setup-{fingerprint()[:10]}-{key}.pkl"
 
+    def _held(self, key: str):
+        from core.plan_cache import held
+
+        path = self._path(key)
+        return contextlib.nullcontext() if path is None else held(path)
+
     def _read(self, key: str) -> Setup | None:
         from core.plan_cache import read_kept
 
@@ -144,7 +154,7 @@ class _Setups:
         return setup
 
     def _write(self, key: str, setup: Setup) -> None:
-        from core.plan_cache import prune, write_atomic
+        from core.plan_cache import prune_with_locks, write_atomic
 
         path = self._path(key)
         if path is None:
@@ -153,7 +163,7 @@ class _Setups:
             write_atomic(path, pickle.dumps(setup, protocol=pickle.HIGHEST_PROTOCOL))
         except OSError:  # a full or read-only disk: the setup is still kept in memory
             return
-        prune(path.parent, self.max_bytes)
+        prune_with_locks(path.parent, self.max_bytes)
 
     def clear(self, files: bool = True) -> None:
         with self._lock:

@@ -12,6 +12,7 @@ renamed, so a plan killed half-way leaves nothing that looks finished. The folde
 
 from __future__ import annotations
 
+import contextlib
 import fcntl
 import functools
 import hashlib
@@ -141,6 +142,25 @@ def read_kept(path: Path):
         return None
 
 
+@contextlib.contextmanager
+def held(path: Path):
+    """Hold the lock file beside ``path`` (``path`` with the suffix .lock) for the ``with``
+    block: one process or thread at a time computes what ``path`` is to hold, and the others
+    wait, then read it."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with open(path.with_suffix(".lock"), "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)  # released when the file closes
+        yield
+
+
+def prune_with_locks(folder: Path, max_bytes: int = MAX_BYTES) -> list[Path]:
+    """:func:`prune`, and the lock files (:func:`held`) of the files it deleted."""
+    gone = prune(folder, max_bytes)
+    for path in gone:
+        path.with_suffix(".lock").unlink(missing_ok=True)
+    return gone
+
+
 def finished(part, world, values: dict, seed: int = 0, folder: Path | None = FOLDER,
              slim: bool = True):
     """The finished plan of ``part`` in ``world`` (slimmed: :meth:`~core.loop.FeedbackLoop.
@@ -151,15 +171,12 @@ def finished(part, world, values: dict, seed: int = 0, folder: Path | None = FOL
     if folder is None:
         return _planned(part, world, values, seed, slim)
     path = Path(folder) / plan_name(part, values, seed)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    with open(path.with_suffix(".lock"), "w") as lock:
-        fcntl.flock(lock, fcntl.LOCK_EX)  # released when the file closes
+    with held(path):
         if (loop := read_kept(path)) is not None:
             return loop
         loop = _planned(part, world, values, seed, slim)
         write_atomic(path, pickle.dumps(loop, protocol=pickle.HIGHEST_PROTOCOL))
-    for gone in prune(path.parent):
-        gone.with_suffix(".lock").unlink(missing_ok=True)
+    prune_with_locks(path.parent)
     return loop
 
 

@@ -2,6 +2,8 @@
 (each assertion holds there with about the margin it has at 640 x 512: RESULTS.md, "The test
 suite"); single scans at 640 x 512."""
 
+import time
+
 import numpy as np
 import pytest
 import trimesh
@@ -322,6 +324,35 @@ def test_plans_that_start_together_compute_their_setup_once(own_setups):
     assert sorted(loop.setup_reused for loop in loops) == [False, True, True]
     assert len({tuple(map(id, loop.viewpoints)) for loop in loops}) == 1
     assert len({len(loop.reach_test.answers()[0]) for loop in loops}) == 1
+
+
+def test_processes_that_ask_for_one_setup_at_once_compute_it_once(tmp_path):
+    # two processes' setups (each its own memory) on one folder, as a sweep's two workers:
+    # the second waits on the key's lock file for the first, then reads its file
+    import threading
+
+    from core.loop import Setup, _Setups
+
+    made = []
+
+    def make():
+        made.append(threading.get_ident())
+        time.sleep(0.5)  # long enough for the other to ask meanwhile
+        return Setup(viewpoints=(), witnesses=(), sensor_measurable=np.zeros(4, bool),
+                     measurable=np.ones(4, bool), reach=(), time_s=0.5, robot_s=0.0)
+
+    workers = [_Setups(8, tmp_path) for _ in range(2)]
+    got = [None, None]
+    threads = [threading.Thread(target=lambda i=i: got.__setitem__(
+        i, workers[i].get_or_make("pillar-key", make))) for i in range(2)]
+    for thread in threads:
+        thread.start()
+    for thread in threads:
+        thread.join()
+    assert len(made) == 1
+    assert sorted(kept for _, kept in got) == [False, True]
+    assert all(setup.measurable.all() and not setup.sensor_measurable.any() for setup, _ in got)
+    assert len(list(tmp_path.glob("setup-*-pillar-key.pkl"))) == 1
 
 
 def test_f0_that_finds_no_view_says_what_to_check(monkeypatch, own_setups):
