@@ -5,6 +5,7 @@ nominal material alone (never the world's truth). Λ calls the same prediction "
 from __future__ import annotations
 
 import dataclasses
+import math
 
 import numpy as np
 import open3d as o3d
@@ -13,6 +14,7 @@ import scipy.spatial
 import trimesh
 
 from core import sensor as instrument
+from core.compiled import jit
 from core.part import Part
 from core.planning.context import PlanContext
 from core.viewpoint import Viewpoint, sensor_frame
@@ -106,7 +108,12 @@ def unoccluded(scene, points, targets) -> np.ndarray:
     """(n,) bool: nothing of M lies between each point (n, 3) and its target (n, 3)."""
     span = targets - points
     length = np.linalg.norm(span, axis=1, keepdims=True)
-    unit = span / length
+    return clear_along(scene, points, span / length, length)
+
+
+def clear_along(scene, points, unit, length) -> np.ndarray:
+    """(n,) bool: nothing of M lies on the segment from each point (n, 3) along its unit
+    vector ``unit`` (n, 3) for ``length`` (n, 1) mm (less 0.05 mm at each end)."""
     rays = np.hstack([points + 0.05 * unit, unit * (length - 0.1)]).astype(np.float32)
     return ~scene.test_occlusions(o3d.core.Tensor(rays), tnear=0.0, tfar=1.0).numpy()
 
@@ -114,43 +121,77 @@ def unoccluded(scene, points, targets) -> np.ndarray:
 PAIRS_PER_BATCH = 2_000_000  # view-sample pairs judged at once (memory: ~100 B a pair)
 
 
+@jit
+def _framed(q, qp, expected, camera, projector, near, far, ok):
+    """ok (V, m) bool: sample b in view a's camera image and projector field, in focus and
+    expected (``expected`` (m,) bool), from its coordinates in the sensor frame ``q`` and the
+    projector's ``qp`` (V, m, 3) mm; ``camera`` and ``projector`` are (cx, cy, fx, fy, width,
+    height) px, ``near`` and ``far`` the focus limits along the axis (mm)."""
+    cx, cy, fx, fy, width, height = camera
+    px, py, pfx, pfy, pwidth, pheight = projector
+    for a in range(q.shape[0]):
+        for b in range(q.shape[1]):
+            depth, z = q[a, b, 2], qp[a, b, 2]
+            u = cx + fx * q[a, b, 0] / depth
+            v = cy + fy * q[a, b, 1] / depth
+            xp = px + pfx * qp[a, b, 0] / z
+            yp = py + pfy * qp[a, b, 1] / z
+            ok[a, b] = (expected[b] and depth >= near and depth <= far and u >= 0
+                        and u < width and v >= 0 and v < height and z > 0 and xp >= 0
+                        and xp < pwidth and yp >= 0 and yp < pheight)
+
+
+@jit
+def _towards(points, view, origins, unit, length):
+    """``unit`` (p, 3) and ``length`` (p, 1): from each of ``points`` (p, 3) to the origin of
+    its view, ``origins[view]`` (V, 3) mm, as a unit vector and a distance (mm)."""
+    for i in range(points.shape[0]):
+        x = origins[view[i], 0] - points[i, 0]
+        y = origins[view[i], 1] - points[i, 1]
+        z = origins[view[i], 2] - points[i, 2]
+        norm = math.sqrt(x * x + y * y + z * z)
+        unit[i, 0], unit[i, 1], unit[i, 2] = x / norm, y / norm, z / norm
+        length[i, 0] = norm
+
+
+def _to(points, view, origins):
+    """(unit (p, 3), length (p, 1)): :func:`_towards`."""
+    unit, length = np.empty((len(points), 3)), np.empty((len(points), 1))
+    _towards(points, view, np.ascontiguousarray(origins, float), unit, length)
+    return unit, length
+
+
 def _in_view(surf: Surface, viewpoints, ctx: PlanContext, index: np.ndarray):
     """The pairs (view, sample) of ``viewpoints`` (V) and samples ``index`` (m,) where the view
-    sees the sample but for occlusion: (view (p,) int, sample (p,) int, cameras (V, 3),
-    projectors (V, 3)), all views at once in the sensor frames."""
+    sees the sample but for occlusion, all views at once in the sensor frames: view (p,) int,
+    sample (p,) int, and from each sample the unit vector and distance (mm) to the view's
+    camera (p, 3), (p, 1), and to its projector."""
     tc, sensor = ctx.tc, ctx.sensor
     poses = np.array([sensor_frame(v) for v in viewpoints])  # (V, 4, 4)
     cam, proj = instrument.camera(tc), instrument.projector(tc, sensor)
     cameras = poses[:, :3, 3]
     projectors = cameras + poses[:, :3, :3] @ proj.centre
-    near, far = tc.focus_limits_mm
-    # every sample in every sensor frame: q = Rᵀ(p − c), (V, m, 3)
-    q = (surf.points[index][None] - cameras[:, None]) @ poses[:, :3, :3]
-    depth = q[..., 2]
-    with np.errstate(divide="ignore", invalid="ignore"):
-        u = cam.cx + cam.fx * q[..., 0] / depth
-        v = cam.cy + cam.fy * q[..., 1] / depth
-        ok = (depth >= near) & (depth <= far) & (u >= 0) & (u < cam.width) & (v >= 0) \
-            & (v < cam.height)
-        qp = (q - proj.centre) @ proj.rotation
-        xp = proj.cx + proj.fx * qp[..., 0] / qp[..., 2]
-        yp = proj.cy + proj.fy * qp[..., 1] / qp[..., 2]
-        ok &= (qp[..., 2] > 0) & (xp >= 0) & (xp < proj.width) & (yp >= 0) & (yp < proj.height)
-    view, at = np.nonzero(ok & surf.expected[index][None])
+    # every sample in every sensor frame: q = Rᵀ(p − c), (V, m, 3); in the projector's
+    points = np.asarray(surf.points)
+    q = (points[index][None] - cameras[:, None]) @ poses[:, :3, :3]
+    ok = np.empty(q.shape[:2], bool)
+    _framed(q, (q - proj.centre) @ proj.rotation, surf.expected[index],
+            (cam.cx, cam.cy, cam.fx, cam.fy, float(cam.width), float(cam.height)),
+            (proj.cx, proj.cy, proj.fx, proj.fy, float(proj.width), float(proj.height)),
+            *map(float, tc.focus_limits_mm), ok)
+    view, at = np.nonzero(ok)
     sample = index[at]
-    p, n = surf.points[sample], surf.normals[sample]
-    to_cam = cameras[view] - p
-    to_cam /= np.linalg.norm(to_cam, axis=1, keepdims=True)
-    to_proj = projectors[view] - p
-    distance = np.linalg.norm(to_proj, axis=1)
-    to_proj /= distance[:, None]
+    p, n = points[sample], surf.normals[sample]
+    to_cam, camera_mm = _to(p, view, cameras)
+    to_proj, distance = _to(p, view, projectors)
     cos2, cos1 = np.cos(np.radians([tc.theta2_deg, tc.theta1_deg]))
     facing = (np.einsum("ij,ij->i", n, to_cam) >= cos2) & (np.einsum("ij,ij->i", n, to_proj) >= cos1)
-    white = instrument.projector_light(n, to_proj, to_cam, distance, dataclasses.asdict(ctx.material),
-                                       tc, sensor)
+    white = instrument.projector_light(n, to_proj, to_cam, distance[:, 0],
+                                       dataclasses.asdict(ctx.material), tc, sensor)
     # the room's light is the world's and unknown here: judge the projector's light alone
     keep = facing & (white / 2 >= sensor.min_modulation_dn) & (white < sensor.full_scale_dn)
-    return view[keep], sample[keep], cameras, projectors
+    return (view[keep], sample[keep], (to_cam[keep], camera_mm[keep]),
+            (to_proj[keep], distance[keep]))
 
 
 def measurable_many(surf: Surface, viewpoints, ctx: PlanContext,
@@ -164,8 +205,9 @@ def measurable_many(surf: Surface, viewpoints, ctx: PlanContext,
     (depth along the axis within D1..D2), within θ2 of the camera and θ1 of the projector
     (Eqn 2.3), seen by both (ray tests on M), and lit by the nominal material to a fringe
     modulation above the sensor's minimum without saturating the camera. The geometry is
-    judged for all views and samples at once; the ray tests go to Open3D in two batches (to
-    the view's camera for every pair kept, then to its projector where the camera sees).
+    judged for all views and samples at once (compiled loops over the pairs); the ray tests
+    go to Open3D in two batches (to the view's camera for every pair kept, then to its
+    projector where the camera sees).
     """
     index = np.arange(len(surf.points)) if subset is None else np.asarray(subset, int)
     seen = np.zeros((len(viewpoints), len(index)), bool)
@@ -175,15 +217,15 @@ def measurable_many(surf: Surface, viewpoints, ctx: PlanContext,
     position[index] = np.arange(len(index))
     step = max(1, PAIRS_PER_BATCH // len(index))
     for first in range(0, len(viewpoints), step):  # a batch of views at a time
-        view, sample, cameras, projectors = _in_view(
+        view, sample, camera, projector = _in_view(
             surf, viewpoints[first:first + step], ctx, index)
         if not len(view):
             continue
         # the camera's rays first, then the projector's for the pairs whose camera sees
-        camera = unoccluded(surf.scene, surf.points[sample], cameras[view])
-        view, sample = view[camera], sample[camera]
-        lit = unoccluded(surf.scene, surf.points[sample], projectors[view])
-        seen[first + view[lit], position[sample[lit]]] = True
+        p = np.asarray(surf.points)[sample]
+        sees = clear_along(surf.scene, p, *camera)
+        lit = clear_along(surf.scene, p[sees], projector[0][sees], projector[1][sees])
+        seen[first + view[sees][lit], position[sample[sees][lit]]] = True
     return seen
 
 
