@@ -180,7 +180,7 @@ def cell_sums(surf: Surface, points: np.ndarray, normals: np.ndarray, sigma_mm: 
         Measured points and their estimated normals (mm, base frame).
     sigma_mm : (m,) float
     radius_mm : float
-    tree : scipy.spatial.cKDTree of ``surf.points``, optional
+    tree : scipy.spatial.cKDTree of ``surf.points``, optional (default :attr:`Surface.tree`)
 
     Returns
     -------
@@ -193,7 +193,7 @@ def cell_sums(surf: Surface, points: np.ndarray, normals: np.ndarray, sigma_mm: 
     weight : (h,) float
         1/σ² (mm^-2).
     """
-    tree = tree or scipy.spatial.cKDTree(surf.points)
+    tree = tree or surf.tree
     distance, nearest = tree.query(points, distance_upper_bound=radius_mm, workers=-1)
     hit = np.flatnonzero(np.isfinite(distance))
     cell = nearest[hit]
@@ -263,12 +263,10 @@ def _totals(surf: Surface, scans: list[Scan], radius_mm: float, cache: dict | No
     """(len(ROWS), n) float: the :func:`contribution` of ``scans`` summed, each computed once
     and kept in ``cache`` (by the scan's identity) as (samples it has, their columns)."""
     cache = {} if cache is None else cache
-    tree = None
     total = np.zeros((len(ROWS), len(surf.points)))
     for scan in scans:  # one vectorised pass per scan not seen before
         if id(scan) not in cache:
-            tree = tree or scipy.spatial.cKDTree(surf.points)
-            share = contribution(surf, scan, radius_mm, tree)
+            share = contribution(surf, scan, radius_mm)
             has = np.flatnonzero(share[ROW["count"]])
             cache[id(scan)] = (scan, (has, share[:, has]))
         has, columns = cache[id(scan)][1]

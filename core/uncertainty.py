@@ -24,7 +24,6 @@ from __future__ import annotations
 import math
 
 import numpy as np
-import scipy.spatial
 
 PARTS = ("noise", "disagreement", "calibration", "pose")
 
@@ -64,7 +63,7 @@ def map_budget(emap, surf, evaluation, pose_sigma_mm) -> dict[str, np.ndarray]:
     """
     if emap.sigma_mm is None:
         raise ValueError("the error map needs its points' σ (inspect with sigma=...)")
-    _, nearest = scipy.spatial.cKDTree(surf.points).query(emap.foot, workers=-1)
+    _, nearest = surf.tree.query(emap.foot, workers=-1)
     ratio = np.nan_to_num(evaluation.disagreement_ratio[nearest], posinf=0.0)
     residual = np.nan_to_num(evaluation.residual_mm[nearest], posinf=0.0)
     parts = {"noise": np.asarray(emap.sigma_mm, float),

@@ -5,6 +5,7 @@ nominal material alone (never the world's truth). Λ calls the same prediction "
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 
 import numpy as np
@@ -53,6 +54,12 @@ class Surface:
     fixture_z: float | None
     scene: o3d.t.geometry.RaycastingScene
 
+    @functools.cached_property
+    def tree(self) -> scipy.spatial.cKDTree:
+        """scipy's KD-tree of :attr:`points`, built at the first use and kept (Λ matches
+        every scan's points to the samples with it)."""
+        return scipy.spatial.cKDTree(self.points)
+
     @property
     def spacing_mm(self) -> float:
         """The mean spacing of the samples (mm): the side of the area each stands for."""
@@ -97,7 +104,7 @@ def sample_graph(surf: Surface, radius_mm: float) -> scipy.sparse.csr_matrix:
     Finer than face adjacency where CAD triangles are large, the same however finely they
     are tessellated, and the normal test keeps the two sides of a thin wall apart.
     """
-    pairs = scipy.spatial.cKDTree(surf.points).query_pairs(radius_mm, output_type="ndarray")
+    pairs = surf.tree.query_pairs(radius_mm, output_type="ndarray")
     pairs = pairs[np.einsum("ij,ij->i", surf.normals[pairs[:, 0]], surf.normals[pairs[:, 1]]) > 0.5]
     n = len(surf.points)
     graph = scipy.sparse.coo_matrix((np.ones(len(pairs)), pairs.T), shape=(n, n))
