@@ -138,6 +138,7 @@ class _Setups:
             Path(self.folder) / f"setup-{fingerprint()[:10]}-{key}.pkl"
 
     def _held(self, key: str):
+        """The key's lock file held (:func:`~core.plan_cache.held`), if it has a folder."""
         from core.plan_cache import held
 
         path = self._path(key)

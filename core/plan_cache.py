@@ -146,11 +146,17 @@ def read_kept(path: Path):
 def held(path: Path):
     """Hold the lock file beside ``path`` (``path`` with the suffix .lock) for the ``with``
     block: one process or thread at a time computes what ``path`` is to hold, and the others
-    wait, then read it."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    with open(path.with_suffix(".lock"), "w") as lock:
+    wait, then read it. Yields whether it holds the lock: a folder that cannot be written
+    (read-only, full) has no lock file, and nothing is held."""
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        lock = open(path.with_suffix(".lock"), "w")
+    except OSError:
+        yield False
+        return
+    with lock:
         fcntl.flock(lock, fcntl.LOCK_EX)  # released when the file closes
-        yield
+        yield True
 
 
 def prune_with_locks(folder: Path, max_bytes: int = MAX_BYTES) -> list[Path]:

@@ -353,6 +353,12 @@ def test_processes_that_ask_for_one_setup_at_once_compute_it_once(tmp_path):
     assert sorted(kept for _, kept in got) == [False, True]
     assert all(setup.measurable.all() and not setup.sensor_measurable.any() for setup, _ in got)
     assert len(list(tmp_path.glob("setup-*-pillar-key.pkl"))) == 1
+    # a folder that cannot be written (here a path through a file): no lock and no file,
+    # the setup computed and kept in memory all the same
+    (tmp_path / "a-file").write_text("")
+    unwritable = _Setups(8, tmp_path / "a-file" / "setups")
+    assert [unwritable.get_or_make("k", make)[1] for _ in range(2)] == [False, True]
+    assert len(made) == 2
 
 
 def test_f0_that_finds_no_view_says_what_to_check(monkeypatch, own_setups):
