@@ -2,39 +2,61 @@
 wait in files between reads (core/spool.py)."""
 
 import gc
+import json
 import os
 import pickle
-import threading
+import subprocess
+import sys
 import types
+from pathlib import Path
 
 import numpy as np
-import psutil
 
 from core import memory, spool
 from core.loop import KeptScan, _kept
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+# run in a process of its own: in a worker that has run other tests first, the heap may hold
+# free pages that trim could not give back, and the work then reuses them (the "held" check
+# failed one run in ten with 144 MB)
+THREAD_FREES = """
+import json, threading
+import numpy as np, psutil
+from core import memory
+
+kept = []
+
+def work():
+    arrays = [np.ones(100_000 // 8) for _ in range(2_000)]
+    kept.extend(arrays[::50])
+
+process = psutil.Process()
+memory.trim()
+before = process.memory_info().rss
+thread = threading.Thread(target=work)
+thread.start()
+thread.join()
+held = process.memory_info().rss - before
+gave_back = memory.trim()
+after = process.memory_info().rss - before
+print(json.dumps({"held": held, "gave_back": gave_back, "after": after,
+                  "kept": sum(a.nbytes for a in kept)}))
+"""
 
 
 def test_trim_returns_what_a_thread_freed_to_the_system():
     # 200 MB in 100 kB arrays (below glibc's mmap threshold: from a heap arena), made in a
     # thread as a session's script is; every 50th is kept, so the heap cannot simply shrink
-    kept = []
-
-    def work():
-        arrays = [np.ones(100_000 // 8) for _ in range(2_000)]
-        kept.extend(arrays[::50])
-
-    process = psutil.Process()
-    memory.trim()  # what earlier tests freed is given back first, so the work takes new pages
-    before = process.memory_info().rss
-    thread = threading.Thread(target=work)
-    thread.start()
-    thread.join()
-    held = process.memory_info().rss - before
+    done = subprocess.run([sys.executable, "-c", THREAD_FREES], capture_output=True, text=True,
+                          cwd=ROOT, timeout=120, check=True)
+    seen = json.loads(done.stdout)
+    held, after = seen["held"], seen["after"]
     assert held > 150e6  # the freed arrays' pages stay with the process
-    assert memory.trim()
-    after = process.memory_info().rss - before
+    assert seen["gave_back"]
     assert after < 0.3 * held, (held / 1e6, after / 1e6)
-    assert sum(a.nbytes for a in kept) == 40 * 100_000  # what is still in use stays
+    assert seen["kept"] == 40 * 100_000  # what is still in use stays
 
 
 def test_spooled_arrays_leave_memory_come_back_exactly_and_go_with_their_object():
