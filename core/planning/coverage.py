@@ -178,7 +178,7 @@ def _in_view(surf: Surface, viewpoints, ctx: PlanContext, index: np.ndarray):
     cam, proj = instrument.camera(tc), instrument.projector(tc, sensor)
     cameras = poses[:, :3, 3]
     projectors = cameras + poses[:, :3, :3] @ proj.centre
-    # every sample in every sensor frame: q = Rᵀ(p − c), (V, m, 3); in the projector's
+    # every sample in every sensor frame, q = Rᵀ(p − c) (V, m, 3), and in its projector's
     points = np.asarray(surf.points)
     q = (points[index][None] - cameras[:, None]) @ poses[:, :3, :3]
     ok = np.empty(q.shape[:2], bool)
