@@ -20,7 +20,7 @@ ROOT = Path(__file__).resolve().parent.parent
 
 # run in a process of its own: in a worker that has run other tests first, the heap may hold
 # free pages that trim could not give back, and the work then reuses them (the "held" check
-# failed one run in ten with 144 MB)
+# failed in one of seven suite runs, at 144 MB)
 THREAD_FREES = """
 import json, threading
 import numpy as np, psutil
