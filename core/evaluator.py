@@ -162,7 +162,7 @@ def signed_distance(surf: Surface, points: np.ndarray) -> np.ndarray:
 
 
 def cell_sums(surf: Surface, points: np.ndarray, normals: np.ndarray, sigma_mm: np.ndarray,
-              radius_mm: float, tree=None):
+              radius_mm: float):
     """Points matched to the surface samples they measure.
 
     Each point goes to its nearest surface sample if that lies within ``radius_mm``, on the
@@ -180,7 +180,6 @@ def cell_sums(surf: Surface, points: np.ndarray, normals: np.ndarray, sigma_mm: 
         Measured points and their estimated normals (mm, base frame).
     sigma_mm : (m,) float
     radius_mm : float
-    tree : scipy.spatial.cKDTree of ``surf.points``, optional (default :attr:`Surface.tree`)
 
     Returns
     -------
@@ -193,8 +192,7 @@ def cell_sums(surf: Surface, points: np.ndarray, normals: np.ndarray, sigma_mm: 
     weight : (h,) float
         1/σ² (mm^-2).
     """
-    tree = tree or surf.tree
-    distance, nearest = tree.query(points, distance_upper_bound=radius_mm, workers=-1)
+    distance, nearest = surf.tree.query(points, distance_upper_bound=radius_mm, workers=-1)
     hit = np.flatnonzero(np.isfinite(distance))
     cell = nearest[hit]
     offset = np.einsum("ij,ij->i", points[hit] - surf.points[cell], surf.normals[cell])
@@ -204,7 +202,7 @@ def cell_sums(surf: Surface, points: np.ndarray, normals: np.ndarray, sigma_mm: 
     return hit, cell, signed_distance(surf, points[hit]), 1.0 / sigma_mm[hit].astype(float) ** 2
 
 
-def scan_heights(surf: Surface, scan: Scan, radius_mm: float, tree=None, stride: int = 1):
+def scan_heights(surf: Surface, scan: Scan, radius_mm: float, stride: int = 1):
     """(n,) float twice: one scan's Σ 1/σ² per sample and its σ-weighted height there (mm
     along the normal; NaN where it has no point), matched as :func:`cell_sums` does, from
     every ``stride``-th point."""
@@ -212,7 +210,7 @@ def scan_heights(surf: Surface, scan: Scan, radius_mm: float, tree=None, stride:
     if len(scan.points) == 0:
         return np.zeros(n), np.full(n, np.nan)
     _, cell, height, w = cell_sums(surf, scan.points[::stride], scan.normals[::stride],
-                                   scan.sigma_normal_mm[::stride], radius_mm, tree)
+                                   scan.sigma_normal_mm[::stride], radius_mm)
     weight = np.bincount(cell, w, minlength=n)
     with np.errstate(invalid="ignore", divide="ignore"):
         return weight, np.bincount(cell, w * height, minlength=n) / weight
@@ -224,7 +222,7 @@ ROWS = ("mean_inverse_variance", "weight", "weighted_height", "count", "height_s
 ROW = {name: i for i, name in enumerate(ROWS)}
 
 
-def contribution(surf: Surface, scan: Scan, radius_mm: float, tree=None) -> np.ndarray:
+def contribution(surf: Surface, scan: Scan, radius_mm: float) -> np.ndarray:
     """(len(ROWS), n) float: one scan's share of the fused surface per sample.
 
     Rows (:data:`ROWS`), over the scan's points in the sample's cell, d a point's signed
@@ -240,7 +238,7 @@ def contribution(surf: Surface, scan: Scan, radius_mm: float, tree=None) -> np.n
     if len(scan.points) == 0:
         return out
     hit, cell, height, w = cell_sums(surf, scan.points, scan.normals, scan.sigma_normal_mm,
-                                     radius_mm, tree)
+                                     radius_mm)
     count = np.bincount(cell, minlength=n)
     weight = np.bincount(cell, w, minlength=n)
     weighted = np.bincount(cell, w * height, minlength=n)

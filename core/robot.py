@@ -1041,7 +1041,7 @@ def reach(viewpoint: Viewpoint, settings: RobotSettings | None = None, mesh=None
     if table_z is not None and sensor_collides(viewpoint, None, settings, table_z):
         return unreachable("collision of the sensor with the table or the pedestal")
     m = robot.model
-    sensor_from_flange, last_only = _tool_inverse(robot, settings)
+    sensor_from_flange, last_only = _tool_inverse(settings, robot.roll_is_last_joint)
     base_from_sensor = sensor_frame(viewpoint)
     low, high = m.lowerPositionLimit, m.upperPositionLimit
     angles, turns = _roll_turns(settings.roll_step_deg, rolls)
@@ -1103,19 +1103,13 @@ def reach(viewpoint: Viewpoint, settings: RobotSettings | None = None, mesh=None
     return unreachable(f"joint limit of joint {int(np.argmax(violated)) + 1}")
 
 
-def _tool_inverse(robot: Arm, settings: RobotSettings) -> tuple[np.ndarray, bool]:
-    """Sensor-from-flange (4, 4) mm, and whether a roll about the view axis turns the last
-    joint alone: the camera on the flange's axis, looking along it, and the arm's last joint
-    rolling the flange about that axis (it then helps only where that joint's limit fails).
-    Read-only; computed once per arm and tool."""
-    return _tool_inverse_of(robot.roll_is_last_joint, settings.tool_xyz_mm,
-                            settings.tool_rpy_deg)
-
-
 @functools.lru_cache(maxsize=16)
-def _tool_inverse_of(roll_is_last_joint: bool, tool_xyz_mm, tool_rpy_deg):
-    flange_from_sensor = tool_transform(RobotSettings(tool_xyz_mm=tool_xyz_mm,
-                                                      tool_rpy_deg=tool_rpy_deg))
+def _tool_inverse(settings: RobotSettings, roll_is_last_joint: bool) -> tuple[np.ndarray, bool]:
+    """Sensor-from-flange (4, 4) mm, read-only, and whether a roll about the view axis turns
+    the last joint alone: the camera on the flange's axis, looking along it, and the arm's
+    last joint rolling the flange about that axis (a roll then helps only where that joint's
+    limit fails). Computed once per tool and arm."""
+    flange_from_sensor = tool_transform(settings)
     inverse = np.linalg.inv(flange_from_sensor)
     inverse.flags.writeable = False
     last_only = roll_is_last_joint and bool(np.abs(flange_from_sensor[:2, 3]).max() <= 1e-8) \

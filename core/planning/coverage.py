@@ -171,8 +171,8 @@ def _to(points, view, origins):
 def _in_view(surf: Surface, viewpoints, ctx: PlanContext, index: np.ndarray):
     """The pairs (view, sample) of ``viewpoints`` (V) and samples ``index`` (m,) where the view
     sees the sample but for occlusion, all views at once in the sensor frames: view (p,) int,
-    sample (p,) int, and from each sample the unit vector and distance (mm) to the view's
-    camera (p, 3), (p, 1), and to its projector."""
+    sample (p,) int, its point (p, 3) mm, and from it the unit vector and distance (mm) to
+    the view's camera (p, 3), (p, 1), and to its projector."""
     tc, sensor = ctx.tc, ctx.sensor
     poses = np.array([sensor_frame(v) for v in viewpoints])  # (V, 4, 4)
     cam, proj = instrument.camera(tc), instrument.projector(tc, sensor)
@@ -197,7 +197,7 @@ def _in_view(surf: Surface, viewpoints, ctx: PlanContext, index: np.ndarray):
                                        dataclasses.asdict(ctx.material), tc, sensor)
     # the room's light is the world's and unknown here: judge the projector's light alone
     keep = facing & (white / 2 >= sensor.min_modulation_dn) & (white < sensor.full_scale_dn)
-    return (view[keep], sample[keep], (to_cam[keep], camera_mm[keep]),
+    return (view[keep], sample[keep], p[keep], (to_cam[keep], camera_mm[keep]),
             (to_proj[keep], distance[keep]))
 
 
@@ -224,12 +224,11 @@ def measurable_many(surf: Surface, viewpoints, ctx: PlanContext,
     position[index] = np.arange(len(index))
     step = max(1, PAIRS_PER_BATCH // len(index))
     for first in range(0, len(viewpoints), step):  # a batch of views at a time
-        view, sample, camera, projector = _in_view(
+        view, sample, p, camera, projector = _in_view(
             surf, viewpoints[first:first + step], ctx, index)
         if not len(view):
             continue
         # the camera's rays first, then the projector's for the pairs whose camera sees
-        p = np.asarray(surf.points)[sample]
         sees = clear_along(surf.scene, p, *camera)
         lit = clear_along(surf.scene, p[sees], projector[0][sees], projector[1][sees])
         seen[first + view[sees][lit], position[sample[sees][lit]]] = True
