@@ -24,8 +24,11 @@ run: setup-run
 # servers and command lines the suite starts together do not each compile them; then two
 # workers (pytest-xdist), a test file each at a time: a file's shared fixtures (a server,
 # a class of students, a Dask cluster) stay in one process; the longest files go first
-# (tests/conftest.py), so both workers end together
+# (tests/conftest.py), so both workers end together. The project's modules are compiled to
+# bytecode first: a shell with PYTHONDONTWRITEBYTECODE set would have each of the suite's
+# processes compile them from source again
 test: setup-test
+	$(PY) -m compileall -q app.py core pages viz tests >/dev/null
 	$(PY) -m core.warm
 	$(PY) -m pytest -q -n 2 --dist loadfile --no-loadscope-reorder
 

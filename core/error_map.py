@@ -14,7 +14,7 @@ import trimesh
 
 from core.errors import InputError
 from core.settings import need, setting
-from core.voxels import packed_rows
+from core.voxels import grouped
 
 
 COLOURS = ("scale", "go_no_go", "decision")  # the error map's colourings
@@ -315,7 +315,7 @@ def voxel_mean(points, keys, sigma=None):
     ([[0.0, 0.0, 0.003]], [0.01])
     """
     points = np.asarray(points, float)
-    _, inverse = np.unique(packed_rows(keys), return_inverse=True)
+    inverse = grouped(keys)
     w = np.ones(len(points)) if sigma is None else 1.0 / np.asarray(sigma, float) ** 2
     total = np.bincount(inverse, w)
     mean = np.column_stack([np.bincount(inverse, w * points[:, a]) / total for a in range(3)])

@@ -3,7 +3,10 @@
 ``np.unique(keys, axis=0)`` sorts the rows as structured records, field by field: 6.6 s for
 1.5 million rows of three voxel indices. Packed into one int64 each, in the same order, the
 rows sort as plain integers: 0.5 s, and the groups, their order and every first index are
-the same.
+the same. Only the inverse wanted (:func:`grouped`), a stable sort of the packed rows does
+better still: points come in scan order, in long runs of nearby voxels, which the stable
+sort (timsort) merges where ``np.unique``'s quicksort sorts them from scratch (0.9 s against
+2.1 s for the 7.4 million points of a pillar plan).
 """
 
 from __future__ import annotations
@@ -41,3 +44,24 @@ def packed_rows(keys) -> np.ndarray:
     for column in range(1, keys.shape[1]):
         flat = flat * span[column] + (keys[:, column] - low[column])
     return flat
+
+
+def grouped(keys) -> np.ndarray:
+    """(n,) int64: each row's group among the distinct rows of ``keys`` (n, k) int, the groups
+    numbered in the rows' order: ``np.unique(keys, axis=0, return_inverse=True)[1]``, by a
+    stable sort of :func:`packed_rows`.
+
+    Examples
+    --------
+    >>> grouped([[0, 5], [-1, 7], [0, 4], [-1, 7]]).tolist()
+    [2, 0, 1, 0]
+    """
+    flat = packed_rows(keys)
+    order = np.argsort(flat, kind="stable")
+    ordered = flat[order]
+    starts = np.empty(len(flat), np.int64)
+    starts[:1] = 1
+    np.not_equal(ordered[1:], ordered[:-1], out=starts[1:])
+    inverse = np.empty(len(flat), np.int64)
+    inverse[order] = np.cumsum(starts) - 1
+    return inverse

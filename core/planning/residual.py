@@ -38,7 +38,7 @@ from core.planning.context import PlanContext
 from core.planning.coverage import Surface, measurable, measurable_many
 from core.planning.patches import _fibonacci
 from core.viewpoint import Viewpoint
-from core.voxels import packed_rows
+from core.voxels import grouped
 
 SPHERE_STEP_DEG = 15.0  # spacing of the candidate directions
 GROUP_STEP_DEG = 30.0  # spacing of the normal bins that anchors are grouped by
@@ -73,7 +73,7 @@ def anchors(points, normals, weights, cube_mm: float) -> tuple[np.ndarray, np.nd
     """
     bins = np.argmax(normals @ sphere_cover(GROUP_STEP_DEG).T, axis=1)
     key = np.column_stack([np.floor(points / cube_mm).astype(np.int64), bins])
-    _, group = np.unique(packed_rows(key), return_inverse=True)
+    group = grouped(key)
     total = np.bincount(group, weights)
     centroid = np.column_stack([np.bincount(group, weights * points[:, j]) for j in range(3)])
     normal = np.column_stack([np.bincount(group, weights * normals[:, j]) for j in range(3)])
