@@ -5,8 +5,8 @@
 rows sort as plain integers: 0.5 s, and the groups, their order and every first index are
 the same. Only the inverse wanted (:func:`grouped`), a stable sort of the packed rows does
 better still: points come in scan order, in long runs of nearby voxels, which the stable
-sort (timsort) merges where ``np.unique``'s quicksort sorts them from scratch (0.9 s against
-2.1 s for the 7.4 million points of a pillar plan).
+sort (timsort) merges where ``np.unique``'s quicksort sorts them from scratch (1.0 s against
+2.1-3.1 s for the 7.4 million points of a pillar plan at 640 x 512).
 """
 
 from __future__ import annotations
