@@ -48,8 +48,9 @@ def packed_rows(keys) -> np.ndarray:
 
 def grouped(keys) -> np.ndarray:
     """(n,) int64: each row's group among the distinct rows of ``keys`` (n, k) int, the groups
-    numbered in the rows' order: ``np.unique(keys, axis=0, return_inverse=True)[1]``, by a
-    stable sort of :func:`packed_rows`.
+    numbered as the distinct rows sort (lexicographically):
+    ``np.unique(keys, axis=0, return_inverse=True)[1]``, by a stable sort of
+    :func:`packed_rows`.
 
     Examples
     --------
