@@ -4,36 +4,40 @@
 the next whole file when it is almost done with its last, in collection order. Without the
 order below, pytest-xdist hands out the files with the most tests first; the class test
 (three tests, 80-100 s) then came last and one core sat idle for a minute at the end. The
-seconds are each file's share of a cold run (plans recomputed) on the 2-core machine
-(benchmarks/RESULTS.md); a file not named here counts as a second a test. They set the
-order only: a stale figure costs balance, never a result.
+seconds are each file's share of a cold run (plans recomputed) on the 2-core machine, one
+of 150 s in all (benchmarks/RESULTS.md, "A fifth session"); a file not named here counts as
+a second a test. They set the order only: a stale figure costs balance, never a result.
 """
 
 import collections
 
 SECONDS = {
-    "tests/test_screenshots.py": 175,
-    "tests/test_app.py": 137,
-    "tests/test_loop.py": 106,
-    "tests/test_sweep.py": 105,
-    "tests/test_load.py": 97,
-    "tests/test_cli.py": 79,
-    "tests/test_uncertainty.py": 78,
-    "tests/test_error_map.py": 47,
-    "tests/test_calibration.py": 44,
-    "tests/test_cli_properties.py": 35,
-    "tests/test_program.py": 28,
-    "tests/test_server.py": 24,
-    "tests/test_cell.py": 20,
-    "tests/test_calibration_app.py": 17,
-    "tests/test_planner_scale.py": 15,
-    "tests/test_scanner.py": 14,
-    "tests/test_layers.py": 8,
-    "tests/test_initial.py": 5,
-    "tests/test_robot.py": 5,
-    "tests/test_memory.py": 3,
-    "tests/test_properties.py": 2,
+    "tests/test_screenshots.py": 49,
+    "tests/test_app.py": 40,
+    "tests/test_load.py": 32,
+    "tests/test_loop.py": 30,
+    "tests/test_cli.py": 30,
+    "tests/test_sweep.py": 24,
+    "tests/test_calibration.py": 16,
+    "tests/test_uncertainty.py": 13,
+    "tests/test_cli_properties.py": 10,
+    "tests/test_error_map.py": 8,
+    "tests/test_program.py": 8,
+    "tests/test_server.py": 6,
+    "tests/test_scanner.py": 6,
+    "tests/test_cell.py": 5,
+    "tests/test_planner_scale.py": 4,
+    "tests/test_calibration_app.py": 3,
+    "tests/test_layers.py": 2,
+    "tests/test_initial.py": 2,
+    "tests/test_robot.py": 1,
+    "tests/test_memory.py": 1,
+    "tests/test_properties.py": 1,
     "tests/test_part.py": 1,
+    "tests/test_constraints.py": 0,  # well under a second each
+    "tests/test_settings.py": 0,
+    "tests/test_samples.py": 0,
+    "tests/test_reflectance.py": 0,
 }
 
 
