@@ -28,16 +28,26 @@ class _Parser(argparse.ArgumentParser):
 
 
 def _parser() -> argparse.ArgumentParser:
-    parser = _Parser(prog="python -m core", description=__doc__.splitlines()[0])
+    summary, exits = (" ".join(part.replace("``", "").split())
+                      for part in __doc__.strip().split("\n\n"))
+    parser = _Parser(prog="python -m core", description=summary, epilog=exits)
     commands = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
-    commands.add_parser("parts", help="list the sample parts")
-    commands.add_parser("config", help="print every setting with its default, unit and meaning")
-    part = commands.add_parser("part", help="load a part and report its size and repairs")
+
+    def command(name: str, does: str, writes: str = ""):
+        """A subcommand: ``does`` in the list of commands; with what it writes, on its own
+        --help page."""
+        page = does[0].upper() + does[1:] + (f"; writes {writes}" if writes else "") + "."
+        return commands.add_parser(name, help=does, description=page)
+
+    command("parts", "list the sample parts")
+    command("config", "print every setting with its default, unit and meaning")
+    part = command("part", "load a part and report its size and repairs")
     part.add_argument("part", help="a sample part's name or a mesh file path")
     part.add_argument("--units", choices=["mm", "m", "in"], help="the file's unit")
     part.add_argument("--json", action="store_true", help="print the summary as JSON")
 
-    scan = commands.add_parser("scan", help="measure the part from one viewpoint (Γ)")
+    scan = command("scan", "measure the part from one viewpoint (Γ)",
+                   "DIR/scan.json, points.ply, causes.png and fringe.png")
     scan.add_argument("part", help="a sample part's name or a mesh file path")
     scan.add_argument("--view", metavar="px,py,pz,vx,vy,vz",
                       help="camera position (mm, base frame) and viewing direction; default: "
@@ -46,19 +56,22 @@ def _parser() -> argparse.ArgumentParser:
     _calibration_option(scan)
     _common_options(scan)
 
-    views = commands.add_parser("views", help="plan the initial viewpoints V0 with f0")
+    views = command("views", "plan the initial viewpoints V0 with f0", "DIR/viewpoints.csv")
     views.add_argument("part", help="a sample part's name or a mesh file path")
     views.add_argument("--baseline", action="store_true",
                        help="also plan by greedy set cover, for comparison")
     _common_options(views)
 
-    place = commands.add_parser("place", help="search the part's placement in the cell (resting "
-                                "pose, turn, position) where the arm reaches the most of it")
+    place = command("place", "search the part's placement in the cell (resting pose, turn, "
+                    "position) where the arm reaches the most of it",
+                    "DIR/placement.toml (for `plan --place`) and placement.json")
     place.add_argument("part", help="a sample part's name or a mesh file path")
     place.add_argument("--top", type=int, default=5, help="placements listed (default 5)")
     _common_options(place)
 
-    plan = commands.add_parser("plan", help="plan V0, run the feedback loop to the switch K")
+    plan = command("plan", "plan V0, run the feedback loop to the switch K, map the error (Δ)",
+                   "DIR/report.json, table1.csv, viewpoints.csv, error_map.ply, error_map.csv, "
+                   "error_map.png, program.json and program.csv")
     plan.add_argument("part", help="a sample part's name or a mesh file path")
     plan.add_argument("--place", metavar="auto|FILE",
                       help="the part's placement: auto (search it first, as `place` does) or a "
@@ -68,8 +81,8 @@ def _parser() -> argparse.ArgumentParser:
     _calibration_option(plan)
     _common_options(plan)
 
-    sweep = commands.add_parser("sweep", help="plan every point of settings grids over parts, "
-                                "as Dask tasks")
+    sweep = command("sweep", "plan every point of settings grids over parts, as Dask tasks",
+                    "DIR/sweep.csv, sweep.json and sweep.html")
     sweep.add_argument("parts", nargs="+", metavar="PART",
                        help="sample parts' names or mesh file paths")
     sweep.add_argument("--grid", action="append", default=[], metavar="key=v1,v2,...",
@@ -82,9 +95,8 @@ def _parser() -> argparse.ArgumentParser:
                        help="the LocalCluster's worker processes (default: one per core)")
     _common_options(sweep, out_default="out/sweep")
 
-    experiment = commands.add_parser(
-        "experiment", help="the paper's own experiments on its flat two-tone plate: fig9, "
-        "fig10 or table1; writes DIR/NAME.csv, NAME.png and NAME.json")
+    experiment = command("experiment", "the paper's own experiments on its flat two-tone "
+                         "plate: fig9, fig10 or table1", "DIR/NAME.csv, NAME.png and NAME.json")
     experiment.add_argument("name", help="fig9, fig10 or table1")
     experiment.add_argument("--shots", type=int, default=8,
                             help="fig10: the shots averaged against one (M)")
@@ -97,9 +109,10 @@ def _parser() -> argparse.ArgumentParser:
     experiment.add_argument("--out", metavar="DIR", help="output folder (default out/experiments)")
     experiment.add_argument("--quiet", action="store_true", help="no progress lines")
 
-    calibrate = commands.add_parser(
-        "calibrate", help="calibrate the sensor: checkerboard camera calibration and the "
-        "pixel-to-pixel reference-plane model; writes DIR/calib.json")
+    calibrate = command("calibrate", "calibrate the sensor: checkerboard camera calibration "
+                        "and the pixel-to-pixel reference-plane model",
+                        "DIR/calib.json and calib_tables.npz (its per-pixel tables, which "
+                        "--calibration reads beside it)")
     calibrate.add_argument("--resolution", metavar="WxH",
                            help="camera resolution (tc.resolution_px)")
     calibrate.add_argument("--set", action="append", default=[], metavar="key=value",

@@ -2,6 +2,7 @@
 
 import contextlib
 import json
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -36,12 +37,33 @@ def run_here(capfd, *args):
     return subprocess.CompletedProcess(args, code, out, err)
 
 
+def written(capfd, command: str) -> set[str]:
+    """The files that ``command --help`` says the command writes into its folder."""
+    with pytest.raises(SystemExit):
+        run_here(capfd, command, "--help")
+    page = " ".join(capfd.readouterr().out.split())
+    names = re.sub(r" \(.*?\)", "", re.search(r"; writes DIR/(.+?)\. ", page).group(1))
+    return set(re.split(r", | and ", names))
+
+
 def test_parts_lists_every_sample_with_triangles_and_size(capfd):
     result = run_here(capfd, "parts")
     assert result.returncode == 0, result.stderr
     lines = result.stdout.strip().splitlines()
     assert len(lines) == 5  # header and four parts
     assert lines[1].split()[:2] == ["pillar", "2,768"]
+
+
+def test_help_names_every_command_and_the_exit_codes(capfd):
+    with pytest.raises(SystemExit) as stop:  # argparse prints the help, then exits 0
+        run_here(capfd, "--help")
+    out = capfd.readouterr().out
+    assert stop.value.code == 0
+    summary = " ".join(out.split())  # argparse wraps the lines at the terminal's width
+    named = summary.split("Command line: python -m core ")[1].split(".")[0].split(" | ")
+    commands = re.search(r"\{([a-z,]+)\}", out).group(1).split(",")  # argparse's own list
+    assert sorted(named) == sorted(commands) and len(commands) == 10
+    assert "exit 2 on bad input with one line on stderr starting error:" in summary
 
 
 def test_config_prints_every_setting_with_default_and_unit(capfd):
@@ -107,6 +129,7 @@ def test_scan_writes_its_report_cloud_and_images(tmp_path, capfd):
     causes = cv2.imread(str(out / "causes.png"))
     assert causes.shape[0] == 256 and causes.shape[1] > 320
     assert cv2.imread(str(out / "fringe.png"), 0).shape == (256, 320)
+    assert {path.name for path in out.iterdir()} == written(capfd, "scan")  # as its --help says
 
 
 def test_scan_is_repeatable_with_a_seed(tmp_path, capfd):
@@ -145,6 +168,7 @@ def test_views_writes_v0_and_compares_with_the_baseline(tmp_path, capfd):
     assert rows[0].startswith("id,k,cause,px_mm") and len(rows) == 4
     standoffs = [float(r.split(",")[12]) for r in rows[1:]]  # within the focus range D1..D2
     assert all(517.0 <= s <= 714.0 for s in standoffs) and 600.0 in standoffs
+    assert {path.name for path in tmp_path.iterdir()} == written(capfd, "views")
 
 
 def test_views_with_a_field_needing_thousands_of_views_says_how_to_fix_it(capfd):
@@ -162,6 +186,7 @@ def test_plan_writes_report_table1_and_viewpoints_and_repeats_with_a_seed(tmp_pa
         assert result.returncode == 0, result.stderr
         assert "k=0:" in result.stderr and "stop:" in result.stderr  # progress lines
         reports.append(json.loads((out / "report.json").read_text()))
+    assert {path.name for path in out.iterdir()} == written(capfd, "plan")  # as its --help says
     report = reports[0]
     for key in ("part", "iterations", "stop", "coverage", "measurable_coverage", "viewpoints",
                 "error_map"):
@@ -287,6 +312,7 @@ def test_place_prints_the_best_placements_and_plan_uses_the_chosen_one(tmp_path,
     coverages = [float(r.split()[-1]) for r in rows[1:]]
     # best first to 0.01 (ties go to the more stable pose, the smaller turn and offset)
     assert coverages[0] >= max(coverages) - 0.01 and coverages[0] > 0.9
+    assert {path.name for path in tmp_path.iterdir()} == written(capfd, "place")
     chosen = json.loads((tmp_path / "placement.json").read_text())["chosen"]
     result = run_here(capfd, "plan", "two_tone_plate", "--place", str(tmp_path / "placement.toml"),
                  "--resolution", "160x128", "--max-iter", "0", "--quiet", "--out",
@@ -305,6 +331,9 @@ def test_experiment_fig9_and_fig10_reproduce_the_papers_flat_plate_findings(tmp_
         assert (tmp_path / f"{name}.png").stat().st_size > 10_000
         lines = (tmp_path / f"{name}.csv").read_text().splitlines()
         assert lines[0] == "case,row,column,deviation_mm" and len(lines) > 500
+    assert {path.name for path in tmp_path.iterdir()} == {
+        file.replace("NAME", name) for file in written(capfd, "experiment")
+        for name in ("fig9", "fig10")}
     fig9 = json.loads((tmp_path / "fig9.json").read_text())["summary"]
     low, high = fig9["low contrast (dark paint)"], fig9["high contrast (light paint)"]
     # Fig 9: the dark paint's deviation spreads several times wider than the light paint's,

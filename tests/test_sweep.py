@@ -139,7 +139,9 @@ def test_an_unreachable_scheduler_is_one_error_line(capfd):
     assert len(lines) == 1 and lines[0].startswith("error: no Dask scheduler answers")
 
 
-def test_the_sweep_command_records_a_failed_point_and_goes_on(tmp_path):
+def test_the_sweep_command_records_a_failed_point_and_goes_on(tmp_path, capfd):
+    from tests.test_cli import written
+
     result = subprocess.run([sys.executable, "-m", "core", "sweep", "two_tone_plate", "--grid",
                              "tc.fov_mm=5x4,320x256", "--resolution", "160x128", "--set",
                              "loop.max_iter=0", "--workers", "2", "--out", str(tmp_path)],
@@ -156,6 +158,7 @@ def test_the_sweep_command_records_a_failed_point_and_goes_on(tmp_path):
     with (tmp_path / "sweep.csv").open() as f:
         assert [r["status"] for r in csv.DictReader(f)] == ["error", "ok"]
     assert (tmp_path / "sweep.html").stat().st_size > 0
+    assert {path.name for path in tmp_path.iterdir()} == written(capfd, "sweep")
 
 
 def test_a_point_whose_worker_is_killed_is_recorded_failed_and_the_rest_finish():
