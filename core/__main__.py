@@ -27,6 +27,20 @@ class _Parser(argparse.ArgumentParser):
         raise InputError(f"{message} (see `{self.prog} --help`)")
 
 
+def _at_least(least: int):
+    """An argparse type: a whole number, ``least`` or more (a seed, a count of placements)."""
+    def whole(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            value = None
+        if value is None or value < least:
+            raise argparse.ArgumentTypeError(f"must be a whole number, {least} or more (got "
+                                             f"{text!r})")
+        return value
+    return whole
+
+
 def _parser() -> argparse.ArgumentParser:
     summary, exits = (" ".join(part.replace("``", "").split())
                       for part in __doc__.strip().split("\n\n"))
@@ -66,7 +80,7 @@ def _parser() -> argparse.ArgumentParser:
                     "position) where the arm reaches the most of it",
                     "DIR/placement.toml (for `plan --place`) and placement.json")
     place.add_argument("part", help="a sample part's name or a mesh file path")
-    place.add_argument("--top", type=int, default=5, help="placements listed (default 5)")
+    place.add_argument("--top", type=_at_least(1), default=5, help="placements listed (default 5)")
     _common_options(place)
 
     plan = command("plan", "plan V0, run the feedback loop to the switch K, map the error (Δ)",
@@ -105,7 +119,7 @@ def _parser() -> argparse.ArgumentParser:
     experiment.add_argument("--set", action="append", default=[], metavar="key=value",
                             help="any setting by its dotted name (`python -m core config`)")
     experiment.add_argument("--config", metavar="FILE", help="a TOML file of settings")
-    experiment.add_argument("--seed", type=int, default=0, help="seed of the simulated noise")
+    experiment.add_argument("--seed", type=_at_least(0), default=0, help="seed of the simulated noise")
     experiment.add_argument("--out", metavar="DIR", help="output folder (default out/experiments)")
     experiment.add_argument("--quiet", action="store_true", help="no progress lines")
 
@@ -119,7 +133,7 @@ def _parser() -> argparse.ArgumentParser:
                            help="any setting; world.k1 ... world.mount_error_deg are the "
                                 "instrument's errors (default: a typical sensor's)")
     calibrate.add_argument("--config", metavar="FILE", help="a TOML file of settings")
-    calibrate.add_argument("--seed", type=int, default=0, help="seed of poses and noise")
+    calibrate.add_argument("--seed", type=_at_least(0), default=0, help="seed of poses and noise")
     calibrate.add_argument("--out", metavar="DIR", help="output folder (default out/calibration)")
     calibrate.add_argument("--quiet", action="store_true", help="no progress lines")
     return parser
@@ -148,7 +162,7 @@ def _common_options(parser, out_default: str = "out/<part>") -> None:
     parser.add_argument("--set", action="append", default=[], metavar="key=value",
                         help="any setting by its dotted name (`python -m core config`)")
     parser.add_argument("--config", metavar="FILE", help="a TOML file of settings")
-    parser.add_argument("--seed", type=int, default=0, help="seed of the simulated noise")
+    parser.add_argument("--seed", type=_at_least(0), default=0, help="seed of the simulated noise")
     parser.add_argument("--out", metavar="DIR", help=f"output folder (default {out_default})")
     parser.add_argument("--quiet", action="store_true", help="no progress lines")
 

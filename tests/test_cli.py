@@ -87,6 +87,9 @@ def test_part_reports_size_and_repairs_as_json(capfd):
     (("part", "pillar", "--units", "ft"), "invalid choice", False),
     (("part", "pillar", "--units", "m"), "sample part pillar is in mm", False),
     (("explode",), "invalid choice", False),
+    (("plan", "pillar", "--seed", "-1"), "--seed: must be a whole number, 0 or more", False),
+    (("calibrate", "--seed", "x"), "--seed: must be a whole number, 0 or more", False),
+    (("place", "pillar", "--top", "0"), "--top: must be a whole number, 1 or more", False),
     ((), "required", True),  # argparse's own refusal
 ])
 def test_bad_input_exits_2_with_one_error_line(args, message, process, capfd):
