@@ -80,7 +80,10 @@ def stable_poses(mesh: trimesh.Trimesh) -> list[RestingPose]:
     """The part's resting poses on a plane, most stable first (at most MAX_POSES).
 
     Poses whose down directions lie within 1° of each other are one pose (a finely
-    tessellated rim gives dozens of near-copies); their probabilities add up.
+    tessellated rim gives dozens of near-copies); their probabilities add up. A flat part (a
+    sheet with no thickness: every vertex in one plane) rests on either side, even odds; a
+    part with no volume to speak of (an open sheet whose enclosed volume trimesh cannot
+    centre) has its mass spread over its area (the area-weighted centroid).
     """
     return list(_stable_poses(np.ascontiguousarray(mesh.vertices).tobytes(),
                               np.ascontiguousarray(mesh.faces, np.int64).tobytes()))
@@ -90,7 +93,17 @@ def stable_poses(mesh: trimesh.Trimesh) -> list[RestingPose]:
 def _stable_poses(vertices: bytes, faces: bytes) -> tuple[RestingPose, ...]:
     mesh = trimesh.Trimesh(np.frombuffer(vertices).reshape(-1, 3),
                            np.frombuffer(faces, np.int64).reshape(-1, 3), process=False)
-    transforms, probabilities = trimesh.poses.compute_stable_poses(mesh)
+    normal = _flat_normal(mesh.vertices)
+    if normal is not None:  # qhull finds no hull of a plane, trimesh no centre of its volume
+        transforms = np.array([trimesh.geometry.align_vectors(side, [0.0, 0.0, -1.0])
+                               for side in (-normal, normal)])
+        probabilities = np.array([0.5, 0.5])
+    else:
+        with np.errstate(divide="ignore", invalid="ignore"):  # no volume: no centre
+            centre = mesh.center_mass
+        if not np.isfinite(centre).all():
+            centre = mesh.centroid
+        transforms, probabilities = trimesh.poses.compute_stable_poses(mesh, centre)
     # the part-frame direction each pose turns to -z (the table's normal, down)
     downs = np.einsum("nji,j->ni", transforms[:, :3, :3], [0.0, 0.0, -1.0])
     cos_merge = math.cos(math.radians(FILE_POSE_TOLERANCE_DEG))
@@ -111,6 +124,17 @@ def _stable_poses(vertices: bytes, faces: bytes) -> tuple[RestingPose, ...]:
         rotation = np.eye(3) if own else transforms[kept[n], :3, :3]
         poses.append(RestingPose(rotation, total[n], bool(own), down))
     return tuple(poses)
+
+
+def _flat_normal(vertices: np.ndarray) -> np.ndarray | None:
+    """(3,) float: the unit normal of the plane that holds every vertex (n, 3), oriented to
+    +z where it can be; None if the vertices span a volume (thicker than a millionth of
+    their extent)."""
+    centred = vertices - vertices.mean(axis=0)
+    normal = np.linalg.svd(centred, full_matrices=False)[2][-1]
+    if np.ptp(centred @ normal) > 1e-6 * np.ptp(vertices, axis=0).max():
+        return None
+    return -normal if normal[2] < 0 else normal
 
 
 def choose_pose(poses: list[RestingPose], index: int) -> tuple[int, str]:

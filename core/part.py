@@ -28,6 +28,10 @@ MAGIC = {"ply": (b"ply",), "off": (b"OFF", b"COFF", b"NOFF"), "glb": (b"glTF",),
 MAX_TRIANGLES = 1_000_000
 PLAUSIBLE_EXTENT_MM = (1.0, 10_000.0)  # largest side of a part this tool inspects
 TYPICAL_EXTENT_MM = (10.0, 3_000.0)  # what a unit guess aims for
+# a sheet whose two sides the world sees alike, to within this share of all it sees of them
+# (a flat or nearly flat sheet: the votes are then the ray grid's noise, under 0.5 %), keeps
+# the winding of its file
+SIDES_TIE = 0.01
 
 
 @dataclasses.dataclass(frozen=True)
@@ -487,6 +491,14 @@ def outside_votes(mesh: trimesh.Trimesh, n_directions: int = 64, grid: int = 96)
     world. A first hit on a triangle's front adds |cos| to its vote, on its back subtracts it.
     Works for open sheets, where a volume has no sign.
     """
+    face, cosine = outside_hits(mesh, n_directions, grid)
+    return np.bincount(face, weights=cosine, minlength=len(mesh.faces))
+
+
+def outside_hits(mesh: trimesh.Trimesh, n_directions: int = 64, grid: int = 96):
+    """The first hits of :func:`outside_votes`' rays: (h,) int, the triangle each hits, and
+    (h,) float, the cosine of its angle to the triangle's normal (+ on its front, − on its
+    back)."""
     i = np.arange(n_directions) + 0.5
     polar, azimuth = np.arccos(1 - 2 * i / n_directions), np.pi * (1 + 5 ** 0.5) * i
     directions = np.stack([np.cos(azimuth) * np.sin(polar), np.sin(azimuth) * np.sin(polar),
@@ -511,7 +523,7 @@ def outside_votes(mesh: trimesh.Trimesh, n_directions: int = 64, grid: int = 96)
     ids = hit["primitive_ids"].numpy().astype(np.int64)
     found = ids != o3d.t.geometry.RaycastingScene.INVALID_ID
     cosine = -np.einsum("ij,ij->i", rays[found, 3:], mesh.face_normals[ids[found]])
-    return np.bincount(ids[found], weights=cosine, minlength=len(mesh.faces))
+    return ids[found], cosine
 
 
 def orient_outward(mesh: trimesh.Trimesh) -> tuple[trimesh.Trimesh, int]:
@@ -519,7 +531,8 @@ def orient_outward(mesh: trimesh.Trimesh) -> tuple[trimesh.Trimesh, int]:
 
     A closed body is turned to a positive volume; an open body (a sheet) to the side that
     rays from outside see (:func:`outside_votes`), falling back to its volume sign when no ray
-    reaches it.
+    reaches it. A sheet whose two sides are seen alike (within :data:`SIDES_TIE`: a flat
+    sheet) keeps its file's winding, the side its CAD system called the front.
 
     Returns
     -------
@@ -539,10 +552,13 @@ def orient_outward(mesh: trimesh.Trimesh) -> tuple[trimesh.Trimesh, int]:
     _, inverse, counts = np.unique(keys, return_inverse=True, return_counts=True)
     open_body = np.bincount(np.repeat(labels, 3), counts[inverse] != 2, minlength=bodies) > 0
 
-    votes = np.zeros(bodies)
+    votes, seen = np.zeros(bodies), np.zeros(bodies)
     if open_body.any():
-        votes = np.bincount(labels, outside_votes(mesh), minlength=bodies)
-    score = np.where(open_body & (np.abs(votes) > 0), votes, volume)
+        face, cosine = outside_hits(mesh)
+        votes = np.bincount(labels[face], cosine, minlength=bodies)
+        seen = np.bincount(labels[face], np.abs(cosine), minlength=bodies)
+    score = np.where(~open_body | (seen == 0), volume,
+                     np.where(np.abs(votes) > SIDES_TIE * seen, votes, 0.0))
     flip_body = score < 0
     if flip_body.any():
         faces = mesh.faces.copy()

@@ -90,3 +90,38 @@ def test_auto_placement_puts_every_sample_on_the_table_in_reach(name):
     assert best.reachable >= 4 and best.coverage > 0.8 * best.sensor_coverage, best
     # best to 0.01; a pose the part hardly rests in must earn 0.05 more
     assert all(best.coverage >= s.coverage - 0.01 for s in ranked if s.probability >= 0.05)
+
+
+def bare_sheet(curved: bool):
+    """A sheet-metal part exported as a bare surface (no thickness), 200 mm long, as a loaded
+    part: flat (100 mm wide), or a quarter of a 150 mm cylinder, convex side up."""
+    across = np.radians(np.linspace(-45, 45, 31)) if curved else np.linspace(-50, 50, 31)
+    a, x = np.meshgrid(across, np.linspace(0.0, 200.0, 21))
+    vertices = (np.c_[x.ravel(), 150 * np.sin(a).ravel(), 150 * np.cos(a).ravel()] if curved
+                else np.c_[x.ravel(), a.ravel(), np.zeros(a.size)])
+    i, j = np.meshgrid(np.arange(20), np.arange(30), indexing="ij")
+    corner = (i * 31 + j).ravel()
+    faces = np.r_[np.c_[corner, corner + 31, corner + 32], np.c_[corner, corner + 32, corner + 1]]
+    return load_part(trimesh.Trimesh(vertices, faces).export(file_type="stl"), file_type="stl",
+                     name="sheet")
+
+
+@pytest.mark.timeout(120)  # before, trimesh's pose search on a NaN centre of mass never ended
+@pytest.mark.parametrize("curved", [False, True])
+def test_a_sheet_with_no_thickness_rests_on_the_table_and_is_measured(curved):
+    from core.loop import FeedbackLoop
+
+    sheet = bare_sheet(curved)
+    poses = stable_poses(sheet.mesh)
+    probabilities = [p.probability for p in poses]
+    assert np.isfinite(probabilities).all() and sum(probabilities) == pytest.approx(1.0)
+    if not curved:  # a flat sheet lies on either side, even odds; the file's own side up first
+        assert probabilities == [0.5, 0.5] and poses[0].file_orientation
+        np.testing.assert_allclose([p.down for p in poses], [[0, 0, -1], [0, 0, 1]], atol=1e-12)
+    part = place(sheet, CellSettings())
+    assert part.cell["file_orientation"]  # the file's z-up: front up, convex side up
+    np.testing.assert_allclose(part.placed().bounds[0, 2], -500.0, atol=1e-9)  # on the table
+    loop = FeedbackLoop(part, None, settings.parse_assignments(
+        ["tc.resolution_px=160x128", "loop.max_iter=0"]))
+    loop.run()
+    assert loop.records[0].coverage > 0.9  # V0 measures the sheet's front from above

@@ -115,6 +115,16 @@ def test_outside_votes_favour_the_side_more_of_the_world_sees():
     np.testing.assert_allclose(outside_votes(inside_out(bowl)), -votes)
 
 
+def test_a_flat_sheet_keeps_the_side_its_file_calls_the_front():
+    # both sides of a flat sheet are seen alike from outside: the votes are the ray grid's
+    # noise (their sign changed with the grid's size), so the file's winding decides
+    corners = [[-100.0, -50.0, 0.0], [100.0, -50.0, 0.0], [-100.0, 50.0, 0.0], [100.0, 50.0, 0.0]]
+    for front, faces in ((1.0, [[0, 1, 3], [0, 3, 2]]), (-1.0, [[0, 3, 1], [0, 2, 3]])):
+        mesh, report = repair(trimesh.Trimesh(corners, faces, process=False))
+        assert report.faces_flipped == 0 and report.bodies_inverted == 0
+        np.testing.assert_allclose(mesh.face_normals, [[0, 0, front]] * 2, atol=1e-12)
+
+
 def test_repair_merges_vertices_drops_degenerate_and_duplicate_triangles():
     box = solid_box()
     soup = trimesh.Trimesh(box.triangles.reshape(-1, 3), np.arange(36).reshape(-1, 3),
