@@ -7,7 +7,6 @@ Exit 0 on success; exit 2 on bad input with one line on stderr starting ``error:
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import shutil
 import signal
@@ -16,6 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
+from core import jsontext
 from core.errors import InputError
 from core.report import calibration_block, part_summary
 
@@ -265,7 +265,7 @@ def _search_placement(part, world, values: dict, out: Path, quiet: bool, top: in
               f"{s.coverage:.3f}")
     with staged(out, last="placement.json") as folder:
         (folder / "placement.toml").write_text(placement_toml(ranked[0], part.name))
-        (folder / "placement.json").write_text(json.dumps(
+        (folder / "placement.json").write_text(jsontext.dumps(
             {"part": part.name, "method": "grid (core.placement): poses x 8 turns, then 3 x 3 "
              "positions around the best two, then half-steps of turn",
              "chosen": ranked[0].as_dict(), "tried": [s.as_dict() for s in ranked]}, indent=1))
@@ -482,7 +482,7 @@ def _experiment(args) -> None:
     with staged(out, last=f"{args.name}.json") as folder:
         (folder / f"{args.name}.csv").write_text(experiments.csv_text(result))
         (folder / f"{args.name}.png").write_bytes(experiments.experiment_png(result))
-        (folder / f"{args.name}.json").write_text(json.dumps(
+        (folder / f"{args.name}.json").write_text(jsontext.dumps(
             {"experiment": args.name, "title": experiments.EXPERIMENTS[args.name],
              "seed": args.seed, "summary": result.summary}, indent=2))
     for case, figures in result.summary.items():
@@ -542,7 +542,7 @@ def _run(args) -> None:
         part, _ = resolve_part(args.part, args.units)
         summary = part_summary(part)
         if args.json:
-            print(json.dumps(summary, indent=2))
+            print(jsontext.dumps(summary))
             return
         x, y, z = summary["bbox_mm"]
         print(f"{part.name}: {part.n_triangles:,} triangles, {part.area_mm2:,.0f} mm², "

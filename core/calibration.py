@@ -31,6 +31,7 @@ import cv2
 import numpy as np
 import trimesh
 
+from core import jsontext
 from core import sensor as instrument
 from core import settings as registry
 from core.constraints import TaskConstraints
@@ -137,7 +138,7 @@ class Calibration:
                "phase_lut_rad": np.round(self.phase_lut, 7).tolist(),
                "made_for": {k: _listed(v) for k, v in self.made_for.items()},
                "instrument": self.instrument, "tables": "calib_tables.npz"}
-        (folder / "calib.json").write_text(json.dumps(doc, indent=1))
+        (folder / "calib.json").write_text(jsontext.dumps(doc, indent=1))
         return folder / "calib.json"
 
 

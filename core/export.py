@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import contextlib
-import json
 import os
 import shutil
 import tempfile
@@ -13,6 +12,7 @@ import cv2
 import numpy as np
 import open3d as o3d
 
+from core import jsontext
 from core.scanner import CAUSE_NAMES, Scan
 
 # one colour per cause (RGB), in CAUSE_NAMES order
@@ -75,7 +75,7 @@ def write_png(path: str | Path, rgb_or_grey: np.ndarray) -> None:
 
 
 def write_json(path: str | Path, data: dict) -> None:
-    Path(path).write_text(json.dumps(data, indent=2) + "\n")
+    Path(path).write_text(jsontext.dumps(data) + "\n")
 
 
 VIEWPOINT_COLUMNS = ("id", "k", "cause", "px_mm", "py_mm", "pz_mm", "vx", "vy", "vz",

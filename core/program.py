@@ -20,12 +20,12 @@ from __future__ import annotations
 import csv
 import dataclasses
 import io
-import json
 import time
 from pathlib import Path
 
 import numpy as np
 
+from core import jsontext
 from core.errors import InputError
 from core.robot import (RobotSettings, arm, collisions, configurations, flange_pose, reach,
                         robot_block, tool_transform, tour)
@@ -447,5 +447,5 @@ def program_csv(program: dict) -> str:
 def write_program(folder, program: dict) -> None:
     """program.json (everything) and program.csv (a row per target) in ``folder``."""
     folder = Path(folder)
-    (folder / "program.json").write_text(json.dumps(program, indent=1))
+    (folder / "program.json").write_text(jsontext.dumps(program, indent=1))
     (folder / "program.csv").write_text(program_csv(program))

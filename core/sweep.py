@@ -21,7 +21,6 @@ import csv
 import dataclasses
 import io
 import itertools
-import json
 import logging
 import os
 import time
@@ -29,7 +28,7 @@ import traceback
 import typing
 from pathlib import Path
 
-from core import settings
+from core import jsontext, settings
 from core.errors import InputError
 
 # the result columns of a row, after the point's part, grid values and seed
@@ -338,5 +337,5 @@ def write_sweep(out: str | Path, rows: typing.Sequence[dict], meta: dict | None 
                 for r in rows if "traceback" in r]
     data = {**(meta or {}), "rows": [{c: r[c] for c in columns} for r in rows],
             "failures": failures}
-    paths["json"].write_text(json.dumps(data, indent=2) + "\n")
+    paths["json"].write_text(jsontext.dumps(data) + "\n")
     return paths

@@ -3,7 +3,6 @@ from the CAD model, with the statistics and files an inspector needs, and the ro
 that measures it."""
 
 import dataclasses
-import json
 import tempfile
 from pathlib import Path
 
@@ -11,7 +10,7 @@ import numpy as np
 import pandas as pd
 import streamlit as st
 
-from core import settings, uncertainty
+from core import jsontext, settings, uncertainty
 from core.error_map import rms_vs_truth
 from core.errors import InputError
 from core.planning.patches import segment
@@ -222,7 +221,7 @@ if steps and made == made_for:
     cols = st.columns(2)
     cols[0].download_button("program.csv", table, file_name="program.csv", mime="text/csv",
                             key="dl_program.csv")
-    cols[1].download_button("program.json", json.dumps(steps, indent=1),
+    cols[1].download_button("program.json", jsontext.dumps(steps, indent=1),
                             file_name="program.json", mime="application/json",
                             key="dl_program.json")
     st.caption("program.csv: a row per target in tour order (joints in degrees, the sensor "

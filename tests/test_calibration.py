@@ -122,13 +122,13 @@ def test_bad_calibration_files_are_input_errors(tmp_path):
 
 
 def test_cli_calibrates_and_plans_with_the_file(tmp_path, capfd):
-    from tests.test_cli import run_here, written
+    from tests.test_cli import run_here, strict_json, written
 
     result = run_here(capfd, "calibrate", "--resolution", "320x256", "--out",
                       str(tmp_path / "cal"), "--quiet")
     assert result.returncode == 0, result.stderr
     assert {path.name for path in (tmp_path / "cal").iterdir()} == written(capfd, "calibrate")
-    doc = json.loads((tmp_path / "cal" / "calib.json").read_text())
+    doc = strict_json(tmp_path / "cal" / "calib.json")
     for key in ("reprojection_px", "flatness_before_mm", "flatness_after_mm", "camera",
                 "phase_lut_rad", "made_for", "instrument"):
         assert key in doc

@@ -46,6 +46,13 @@ def written(capfd, command: str) -> set[str]:
     return set(re.split(r", | and ", names))
 
 
+def strict_json(path: Path):
+    """A JSON file read as the standard has it: a NaN or Infinity in it fails the test."""
+    def refuse(word):
+        raise AssertionError(f"{path.name} holds {word}, which JSON does not have")
+    return json.loads(path.read_text(), parse_constant=refuse)
+
+
 def test_parts_lists_every_sample_with_triangles_and_size(capfd):
     result = run_here(capfd, "parts")
     assert result.returncode == 0, result.stderr
@@ -118,7 +125,7 @@ def test_scan_writes_its_report_cloud_and_images(tmp_path, capfd):
                  "--out", str(out))
     assert result.returncode == 0, result.stderr
     assert "points" in result.stderr  # the progress line
-    report = json.loads((out / "scan.json").read_text())
+    report = strict_json(out / "scan.json")
     pixels = report["pixels"]
     assert set(pixels) == {"valid", "background", "shadow", "glare", "low_contrast",
                            "out_of_focus", "grazing"}
@@ -188,7 +195,7 @@ def test_plan_writes_report_table1_and_viewpoints_and_repeats_with_a_seed(tmp_pa
                      "--max-iter", "3", "--out", str(out))
         assert result.returncode == 0, result.stderr
         assert "k=0:" in result.stderr and "stop:" in result.stderr  # progress lines
-        reports.append(json.loads((out / "report.json").read_text()))
+        reports.append(strict_json(out / "report.json"))
     assert {path.name for path in out.iterdir()} == written(capfd, "plan")  # as its --help says
     report = reports[0]
     for key in ("part", "iterations", "stop", "coverage", "measurable_coverage", "viewpoints",
@@ -252,7 +259,7 @@ def test_plan_writes_report_table1_and_viewpoints_and_repeats_with_a_seed(tmp_pa
     assert report["part"]["placement"]["how"].startswith("the file's own orientation")
     assert report["robot"]["reachable_fraction"] == 1.0 and report["unreachable"]["require_reach"]
     assert 0 <= report["unreachable"]["share"] < 1 and "unreachable_share" in table[0]
-    program = json.loads((tmp_path / "0" / "program.json").read_text())
+    program = strict_json(tmp_path / "0" / "program.json")
     assert len(program["targets"]) == len(report["viewpoints"])
     assert program["moves_colliding"] + program["moves_via"] + program["moves_free"] == len(
         program["moves"]) == len(program["targets"]) - 1
@@ -292,7 +299,7 @@ def test_plan_of_a_mesh_file_has_no_truth_to_compare(tmp_path):
                  "--set", "map.colours=go_no_go")
     assert result.returncode == 0, result.stderr
     assert result.stderr == ""  # --quiet: no progress, and no VTK warning about X either
-    block = json.loads((tmp_path / "report.json").read_text())["error_map"]
+    block = strict_json(tmp_path / "report.json")["error_map"]
     assert block["rms_vs_truth_mm"] is None and block["points"] > 100
     assert sum(block["histogram"]["counts"]) == block["points"]
     assert (tmp_path / "error_map.png").stat().st_size > 1000
@@ -316,7 +323,7 @@ def test_place_prints_the_best_placements_and_plan_uses_the_chosen_one(tmp_path,
     # best first to 0.01 (ties go to the more stable pose, the smaller turn and offset)
     assert coverages[0] >= max(coverages) - 0.01 and coverages[0] > 0.9
     assert {path.name for path in tmp_path.iterdir()} == written(capfd, "place")
-    chosen = json.loads((tmp_path / "placement.json").read_text())["chosen"]
+    chosen = strict_json(tmp_path / "placement.json")["chosen"]
     result = run_here(capfd, "plan", "two_tone_plate", "--place", str(tmp_path / "placement.toml"),
                  "--resolution", "160x128", "--max-iter", "0", "--quiet", "--out",
                  str(tmp_path / "plan"))
@@ -337,14 +344,14 @@ def test_experiment_fig9_and_fig10_reproduce_the_papers_flat_plate_findings(tmp_
     assert {path.name for path in tmp_path.iterdir()} == {
         file.replace("NAME", name) for file in written(capfd, "experiment")
         for name in ("fig9", "fig10")}
-    fig9 = json.loads((tmp_path / "fig9.json").read_text())["summary"]
+    fig9 = strict_json(tmp_path / "fig9.json")["summary"]
     low, high = fig9["low contrast (dark paint)"], fig9["high contrast (light paint)"]
     # Fig 9: the dark paint's deviation spreads several times wider than the light paint's,
     # and each spread is what the sensor states for its points
     assert low["std_mm"] > 3 * high["std_mm"]
     for case in (low, high):
         assert case["std_mm"] == pytest.approx(case["model_sigma_mm"], rel=0.15)
-    fig10 = json.loads((tmp_path / "fig10.json").read_text())["summary"]
+    fig10 = strict_json(tmp_path / "fig10.json")["summary"]
     one, mean = fig10["one shot at 600 mm"], fig10["mean of 8 shots at 600 mm"]
     closer = next(v for k, v in fig10.items() if k.startswith("one shot") and v is not one)
     # Fig 10: averaging 8 shots divides the spread by about √8, closer lowers it too

@@ -140,7 +140,7 @@ def test_an_unreachable_scheduler_is_one_error_line(capfd):
 
 
 def test_the_sweep_command_records_a_failed_point_and_goes_on(tmp_path, capfd):
-    from tests.test_cli import written
+    from tests.test_cli import strict_json, written
 
     result = subprocess.run([sys.executable, "-m", "core", "sweep", "two_tone_plate", "--grid",
                              "tc.fov_mm=5x4,320x256", "--resolution", "160x128", "--set",
@@ -149,7 +149,7 @@ def test_the_sweep_command_records_a_failed_point_and_goes_on(tmp_path, capfd):
     assert result.returncode == 0, result.stderr
     assert "[1/2]" in result.stderr and "[2/2]" in result.stderr and "1 failed" in result.stderr
     assert "failed: a 5x4 mm field would need about" in result.stderr
-    data = json.loads((tmp_path / "sweep.json").read_text())
+    data = strict_json(tmp_path / "sweep.json")
     assert data["grid"] == {"tc.fov_mm": ["5x4", "320x256"]} and data["failures"] == []
     bad, good = data["rows"]
     assert bad["tc.fov_mm"] == "5x4" and bad["status"] == "error" and bad["viewpoints"] is None
