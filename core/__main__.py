@@ -119,7 +119,8 @@ def _parser() -> argparse.ArgumentParser:
     experiment.add_argument("--set", action="append", default=[], metavar="key=value",
                             help="any setting by its dotted name (`python -m core config`)")
     experiment.add_argument("--config", metavar="FILE", help="a TOML file of settings")
-    experiment.add_argument("--seed", type=_at_least(0), default=0, help="seed of the simulated noise")
+    experiment.add_argument("--seed", type=_at_least(0), default=0,
+                            help="seed of the simulated noise")
     experiment.add_argument("--out", metavar="DIR", help="output folder (default out/experiments)")
     experiment.add_argument("--quiet", action="store_true", help="no progress lines")
 
