@@ -13,6 +13,9 @@ import numpy as np
 from core.settings import need, need_finite, setting
 
 MIN_RESOLUTION_PX = 32
+# the largest camera Γ simulates: one scan holds about 0.2 GB per million pixels (a 1280 x 1024
+# scan of the pillar peaks at 0.65 GB, 2560 x 2048 at 1.5 GB), so 33.6 million take some 7 GB
+MAX_PIXELS = 8192 * 4096
 
 
 def depth_of_field(focal_mm, f_number, coc_mm, focus_mm):
@@ -87,6 +90,12 @@ class TaskConstraints:
         need(min(self.resolution_px) >= MIN_RESOLUTION_PX,
              f"tc.resolution_px {self.resolution_px[0]}x{self.resolution_px[1]} is too small to "
              f"measure: at least {MIN_RESOLUTION_PX} px each way, e.g. --resolution 640x512")
+        pixels = self.resolution_px[0] * self.resolution_px[1]
+        need(pixels <= MAX_PIXELS,
+             f"tc.resolution_px {self.resolution_px[0]}x{self.resolution_px[1]} is "
+             f"{pixels / 1e6:,.0f} million pixels, more than the {MAX_PIXELS / 1e6:.1f} million "
+             "that Γ simulates (a scan holds about 0.2 GB per million); e.g. --resolution "
+             "1280x1024")
         for name in ("theta1_deg", "theta2_deg"):
             value = getattr(self, name)
             need(0 < value < 90, f"tc.{name} must lie strictly between 0 and 90 degrees "

@@ -160,6 +160,9 @@ def test_scan_is_repeatable_with_a_seed(tmp_path, capfd):
     (("--set", "sensor.phase_steps=2"), "sensor.phase_steps"),
     (("--set", "world.pose_error_mm=-1"), "world.pose_error_mm"),
     (("--resolution", "10x10"), "too small to measure"),
+    (("--resolution", "100000x100000"), "10,000 million pixels, more than the 33.6 million"),
+    # the world holds the part alone: a camera under the table would see it through the table
+    (("--view", "550,0,-1100,0,0,1"), "under the table top (z = -500 mm)"),
 ])
 def test_scan_bad_input_exits_2_with_one_error_line(args, message, capfd):
     result = run_here(capfd, "scan", "step_block", "--quiet", *args)

@@ -180,6 +180,14 @@ def _pose_error(settings: WorldSettings, rng: np.random.Generator) -> np.ndarray
 
 
 def _check_viewpoint(ws: WorldScene, viewpoint: Viewpoint) -> None:
+    """Refuse a viewpoint that no sensor could measure from: under the table top the part
+    sits on (the scene holds the part only, so its rays would pass through the table), or
+    inside a closed part."""
+    table_z = (ws.part.cell or {}).get("table_z_mm")
+    if table_z is not None and viewpoint.position[2] < table_z:
+        raise InputError(f"the viewpoint at {np.round(viewpoint.position, 1).tolist()} mm is "
+                         f"under the table top (z = {table_z:g} mm), which hides the part from "
+                         "it; put the camera above the table")
     if ws.watertight:
         inside = ws.scene.compute_occupancy(
             o3d.core.Tensor(viewpoint.position[None].astype(np.float32))).numpy()[0]
