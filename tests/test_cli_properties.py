@@ -3,10 +3,15 @@
 
 The work each subcommand does once its input is accepted (plan, scan, f0, the placement
 search, a sweep, a calibration, an experiment) is replaced by a stand-in that raises
-``Accepted``: what is checked is the input's way there, on every subcommand, in seconds.
+``Accepted``: what is checked is the input's way there, on every subcommand, in seconds. The
+stand-in first reads what the work reads first, the seed (numpy refuses one below 0) and every
+section of the settings, so a value that only the work would trip over is found too.
 """
 
 import contextlib
+import functools
+import importlib
+import inspect
 import re
 import shutil
 import signal
@@ -15,12 +20,13 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
 import trimesh
 from hypothesis import HealthCheck, example, given, settings, strategies as st
 
+from core import settings as registry
 from core.__main__ import main
-from core.settings import declarations
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -31,6 +37,25 @@ class Accepted(Exception):
 
 def accepted(*args, **kwargs):
     raise Accepted
+
+
+@functools.cache  # made once, from the real work, before any example has replaced it
+def stand_in(name: str):
+    """A stand-in for the work ``name`` that reads what it reads first, then raises
+    ``Accepted``."""
+    module, attribute = name.rsplit(".", 1)
+    signature = inspect.signature(getattr(importlib.import_module(module), attribute))
+
+    def work(*args, **kwargs):
+        given = signature.bind(*args, **kwargs).arguments
+        seed = given.get("seed", given.get("rng"))
+        if isinstance(seed, int):
+            np.random.default_rng(seed)
+        if isinstance(given.get("values"), dict):
+            for section in registry.SECTIONS:
+                registry.build(section, given["values"])
+        raise Accepted
+    return work
 
 
 @pytest.fixture(scope="module")
@@ -63,7 +88,7 @@ PART_COMMANDS = ("part", "scan", "views", "place", "plan")
 PARTS = ("pillar", "two_tone_plate", "nosuchpart", "<folder>", "<box.stl>", "<box_in_m.stl>",
          "<empty.stl>", "<junk.stl>", "<notes.txt>", "<junk.step>", "<missing.stl>",
          "<folder>/missing.obj")
-KEYS = sorted(declarations())
+KEYS = sorted(registry.declarations())
 VALUES = st.one_of(
     st.integers(-10**6, 10**6).map(str),
     st.floats(allow_nan=True, allow_infinity=True).map(repr),
@@ -112,11 +137,11 @@ def command_lines(draw):
           suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow])
 @given(argv=command_lines())
 @example(argv=["part", "pillar", "--set", "cell.keep_out_mm=\x1e", "--quiet"])  # splitlines
+@example(argv=["plan", "pillar", "--seed", "-1", "--quiet"])  # numpy refuses it in the work
 def test_any_command_line_is_accepted_or_refused_in_one_error_line(argv, files, monkeypatch,
                                                                    capsys):
     for name, stub in STUBS.items():
-        module, attribute = name.rsplit(".", 1)
-        monkeypatch.setattr(f"{module}.{attribute}", stub)
+        monkeypatch.setattr(name, stand_in(name) if stub is accepted else stub)
     argv = [re.sub(r"<([^>]+)>", lambda m: str(files / m.group(1)), a) for a in argv]
     capsys.readouterr()
     try:
