@@ -19,7 +19,7 @@ from core.evaluation import calibration as calib  # noqa: E402
 from core import settings  # noqa: E402
 from core.model.constraints import TaskConstraints  # noqa: E402
 from core.scanner import build_world_scene, measure  # noqa: E402
-from core.model.sensor import SensorConfig  # noqa: E402
+from core.model.sensor import SensorConfig, build_sensor  # noqa: E402
 
 
 def main(repeats: int = 3):
@@ -33,7 +33,8 @@ def main(repeats: int = 3):
     timings = []
     for resolution in ((640, 512), (1280, 1024)):
         tc = TaskConstraints(resolution_px=resolution)
-        cal = calib.calibrate(tc, sensor, world)
+        device = build_sensor(tc, sensor)
+        cal = calib.calibrate(device, world)
         s, t = cal.summary, cal.summary["time_s"]
         print(f"{resolution[0]:>5}x{resolution[1]:<5}  {t['camera_s']:>8.1f}  "
               f"{t['pixels_s']:>8.1f}  {t['total_s']:>7.1f}  {s['reprojection_px']:>9.3f}  "
@@ -41,9 +42,9 @@ def main(repeats: int = 3):
               f"{s['flatness_before_mm'] / s['flatness_after_mm']:>5.0f}  "
               f"{s['ripple_before_rad']:>13.5f} / {s['ripple_after_rad']:.6f}")
         view = calib.judging_view(tc)
-        runs = {"ideal, nominal": lambda: measure(ideal, view, tc, sensor, rng=1),
-                "erring, nominal": lambda: measure(erring, view, tc, sensor, rng=1),
-                "erring, calibrated": lambda: measure(erring, view, tc, sensor, rng=1,
+        runs = {"ideal, nominal": lambda: measure(ideal, view, device, rng=1),
+                "erring, nominal": lambda: measure(erring, view, device, rng=1),
+                "erring, calibrated": lambda: measure(erring, view, device, rng=1,
                                                       calibration=cal)}
         for run in runs.values():
             run()  # warm caches (rays, compiled code)

@@ -16,7 +16,6 @@ over a few parts) and prints the Markdown table kept in RESULTS.md.
 
 from __future__ import annotations
 
-import argparse
 import json
 import sys
 import time
@@ -24,13 +23,14 @@ from pathlib import Path
 
 HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE.parent))
-from core import settings  # noqa: E402
-from core.errors import InputError  # noqa: E402
 from core.model.part import load_part  # noqa: E402
 from core.planning.placement import auto_place  # noqa: E402
 from core.cli.report import loop_report  # noqa: E402
 from core.model.samples import (cell_defaults, load_sample, placed_in_cell,  # noqa: E402
                                 sample_names)
+from common import (named_parts, part_parser, plan_values, recorded, save_json,  # noqa: E402
+                    table_head)
+from core.settings import Settings
 
 
 def parts(names=None):
@@ -49,7 +49,7 @@ def run(name, part, world, arm, values):
     values = {**values, "robot.model": arm}
     start = time.perf_counter()
     defaults = cell_defaults(world) if world is not None else {}
-    ranked = auto_place(part, {**defaults, **values})
+    ranked = auto_place(part, Settings.of({**defaults, **values}))
     place_s = time.perf_counter() - start
     chosen = {**values, **ranked[0].values()}
     placed = placed_in_cell(part, world, chosen)
@@ -78,31 +78,19 @@ def run(name, part, world, arm, values):
 
 
 def main(argv=None):
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = part_parser(__doc__, HERE / "cell_results.json", max_iter=3,
+                         out_help="the results' JSON file; - for none (a partial run)")
     parser.add_argument("--arms", default="puma560,ur5")
-    parser.add_argument("--resolution", default="320x256")
-    parser.add_argument("--max-iter", type=int, default=3)
-    parser.add_argument("--parts", help="comma-separated names (default: all)")
-    parser.add_argument("--out", default=str(HERE / "cell_results.json"),
-                        help="the results' JSON file; - for none (a partial run)")
     args = parser.parse_args(argv)
-    values = settings.parse_assignments([f"tc.resolution_px={args.resolution}",
-                                         f"loop.max_iter={args.max_iter}"])
-    rows = []
-    for name, part, world, kind in parts(args.parts.split(",") if args.parts else None):
-        for arm in args.arms.split(","):
-            try:
-                row = run(name, part, world, arm, values)
-            except InputError as exc:  # a part this cell cannot take: recorded, not hidden
-                row = {"part": name, "arm": arm, "error": str(exc)}
-            row["kind"] = kind
-            rows.append(row)
-            print(json.dumps(row), file=sys.stderr, flush=True)
-    if args.out != "-":
-        Path(args.out).write_text(json.dumps(rows, indent=1))
-    print("| part | kind | arm | placement (pose, turn, offset mm) | views | reached | coverage "
-          "| unreachable | Q, stop | plan s | robot share | moves free/via (planned)/colliding |")
-    print("|---|---|---|---|---|---|---|---|---|---|---|---|")
+    values = plan_values(args.resolution, args.max_iter)
+    rows = [recorded(lambda: run(name, part, world, arm, values), {"part": name, "arm": arm},
+                     kind)
+            for name, part, world, kind in named_parts(parts, args.parts)
+            for arm in args.arms.split(",")]
+    save_json(args.out, rows)
+    print(*table_head("| part | kind | arm | placement (pose, turn, offset mm) | views | reached "
+                      "| coverage | unreachable | Q, stop | plan s | robot share | moves "
+                      "free/via (planned)/colliding |"), sep="\n")
     for r in rows:
         if "error" in r:
             print(f"| {r['part']} | {r['kind']} | {r['arm']} | error: {r['error']} |")

@@ -41,6 +41,7 @@ HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE.parent))
 from tests.browser import SERVER_PIDS, app_server, browser_page, wait_until_idle  # noqa: E402
 from tests.load import Sampler, run_class  # noqa: E402
+from common import save_json, table_head  # noqa: E402
 
 
 def warm(url: str, timeout_s: float) -> float:
@@ -140,13 +141,11 @@ def main(argv=None):
     result["seeds_identical"] = sum(len(m) == 1 for m in shown.values())
     result["metrics_read"] = sum(bool(r.get("metrics")) for r in done)
     result["total_s_max"] = round(max((r["total_s"] for r in done), default=float("nan")), 1)
-    if args.out != "-":
-        Path(args.out).write_text(json.dumps(result, indent=1))
-    print("| sessions | finished, converged | wait s (median / max) | planner s (median / max) | "
-          "first page s (median) | "
-          "wall s | server RSS MB (before / peak / all idle) | idle per session MB | "
-          "browsers' CPU s | server's CPU s |")
-    print("|---|---|---|---|---|---|---|---|---|---|")
+    save_json(args.out, result)
+    print(*table_head("| sessions | finished, converged | wait s (median / max) | planner s "
+                      "(median / max) | first page s (median) | wall s | server RSS MB (before "
+                      "/ peak / all idle) | idle per session MB | browsers' CPU s | server's "
+                      "CPU s |"), sep="\n")
     w, rss = result["wait_s"], result["server_rss_mb"]
     print(f"| {args.sessions} | {result['finished']}, {result['converged']} | {w['median']} / "
           f"{w['max']} | {result['plan_s']['median']} / {result['plan_s']['max']} | "

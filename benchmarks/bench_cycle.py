@@ -20,20 +20,19 @@ in RESULTS.md.
 
 from __future__ import annotations
 
-import argparse
-import json
 import statistics
 import sys
 from pathlib import Path
 
 HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE.parent))
-from core import settings  # noqa: E402
 from core.robot.cycle_time import simulated_leg_time_s  # noqa: E402
 from core.feedback.loop import FeedbackLoop  # noqa: E402
 from core.robot.program import robot_program, timed  # noqa: E402
 from core.cli.report import loop_limits  # noqa: E402
 from core.model.samples import placed_in_cell  # noqa: E402
+from common import named_parts, part_parser, plan_values, save_json, table_head  # noqa: E402
+from core.settings import Settings
 
 
 def simulated_s(program: dict, limits) -> float:
@@ -50,8 +49,8 @@ def simulated_s(program: dict, limits) -> float:
 
 
 def run(name, part, world, values: dict, seed: int) -> dict:
-    placed = placed_in_cell(part, world, values)
-    loop = FeedbackLoop(placed, world, values, seed=seed)
+    placed = placed_in_cell(part, world, Settings.of(values))
+    loop = FeedbackLoop(placed, world, Settings.of(values), seed=seed)
     loop.run()
     limits = loop_limits(loop)
     reaches = [loop.reach(v) for v in loop.viewpoints]
@@ -77,9 +76,9 @@ def run(name, part, world, values: dict, seed: int) -> dict:
 
 
 def table(rows) -> str:
-    lines = ["| part | targets | by joint travel (s) | by time (s) | saving | moves via "
-             "(travel → time) | moves / settle / exposure (s) | simulated (s) | model ÷ "
-             "simulated |", "|---|---|---|---|---|---|---|---|---|"]
+    lines = table_head("| part | targets | by joint travel (s) | by time (s) | saving | moves "
+                       "via (travel → time) | moves / settle / exposure (s) | simulated (s) | "
+                       "model ÷ simulated |")
     for r in rows:
         p = r["parts_s"]
         lines.append(f"| {r['part']} | {r['targets']} | {r['travel_ordered_s']:.1f} | "
@@ -99,22 +98,16 @@ def table(rows) -> str:
 def main(argv=None):
     from bench_cell import parts
 
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--parts", help="comma-separated names (default: all)")
-    parser.add_argument("--resolution", default="320x256")
-    parser.add_argument("--out", default=str(HERE / "cycle_results.json"))
-    args = parser.parse_args(argv)
-    values = settings.parse_assignments([f"tc.resolution_px={args.resolution}",
-                                         "loop.max_iter=2"])
+    args = part_parser(__doc__, HERE / "cycle_results.json").parse_args(argv)
+    values = plan_values(args.resolution, 2)
     rows = []
-    for name, part, world, _ in parts(args.parts.split(",") if args.parts else None):
+    for name, part, world, _ in named_parts(parts, args.parts):
         rows.append(run(name, part, world, values, seed=1))
         r = rows[-1]
         print(f"{name}: {r['targets']} targets, {r['travel_ordered_s']:.1f} s by travel, "
               f"{r['time_ordered_s']:.1f} s by time, model/sim {r['model_vs_simulated']:.4f}",
               file=sys.stderr, flush=True)
-    if args.out != "-":
-        Path(args.out).write_text(json.dumps(rows, indent=1) + "\n")
+    save_json(args.out, rows, end="\n")
     print(table(rows))
 
 

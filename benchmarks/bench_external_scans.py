@@ -39,6 +39,7 @@ from core import settings  # noqa: E402
 from core.cli.export import write_points  # noqa: E402
 from core.feedback.loop import FeedbackLoop  # noqa: E402
 from core.model.samples import resolve_part, sample_names  # noqa: E402
+from core.settings import Settings
 
 CAD = [("benchmarks/cad/featuretype_block_in.stl", "in"),
        ("benchmarks/cad/bed_plate_250.step", None)]  # an STL in inches, a STEP
@@ -67,10 +68,10 @@ def read_back(spec, units, folder: Path, seed: int):
     """The loop on the folder's scans, round by round: (loop, what was read, next views after
     each round)."""
     header, values = scan_folder.read_header(folder)
-    part, _ = resolve_part(spec, units, values)
+    part, _ = resolve_part(spec, units, Settings.of(values))
     scan_folder.check_part(header, part)
     read = scan_folder.read_scans(folder, header, values, part)
-    loop = FeedbackLoop(part, None, values, seed=seed)
+    loop = FeedbackLoop(part, None, Settings.of(values), seed=seed)
     nexts = []
     for scans in read.rounds:
         if loop.stop is not None:
@@ -81,9 +82,9 @@ def read_back(spec, units, folder: Path, seed: int):
 
 
 def run(spec, units, extra, values, seed, work: Path, label: str = "") -> dict:
-    part, world = resolve_part(spec, units, {**values, **extra})
+    part, world = resolve_part(spec, units, Settings.of({**values, **extra}))
     start = time.perf_counter()
-    made = FeedbackLoop(part, world, {**values, **extra}, seed=seed)
+    made = FeedbackLoop(part, world, Settings.of({**values, **extra}), seed=seed)
     writer = scan_folder.ScanWriter(work / "scans", made, spec, units)
     (work / "scans").mkdir()
     made.run(measured=writer.add)

@@ -18,14 +18,14 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 from core import settings  # noqa: E402
 from core.feedback.loop import FeedbackLoop  # noqa: E402
 from core.model.samples import resolve_part  # noqa: E402
-from core.scanner import sensor_rays  # noqa: E402
 from core.model.viewpoint import sensor_frame  # noqa: E402
+from core.settings import Settings
 
 
 def floor_per_view(loop) -> float:
     """Two bare casts of the camera's rays from V0's first viewpoint (s), best of 3."""
     pose = sensor_frame(loop.viewpoints[0])
-    d = sensor_rays(loop.tc) @ pose[:3, :3].T.astype(np.float32)
+    d = loop.ctx.device.rays @ pose[:3, :3].T.astype(np.float32)
     rays = o3d.core.Tensor(np.hstack([np.broadcast_to(pose[:3, 3].astype(np.float32),
                                                       d.shape), d]))
     best = np.inf
@@ -41,7 +41,7 @@ def run(name, resolution):
     part, world = resolve_part(name)  # placed in the cell, as the command line does
     values = settings.parse_assignments([f"tc.resolution_px={resolution}"])
     start = time.perf_counter()
-    loop = FeedbackLoop(part, world, values, seed=0)
+    loop = FeedbackLoop(part, world, Settings.of(values), seed=0)
     setup = time.perf_counter() - start
     loop.run()
     total = time.perf_counter() - start

@@ -23,6 +23,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 from core import settings  # noqa: E402
 from core.feedback.loop import FeedbackLoop  # noqa: E402
 from core.model.samples import resolve_part  # noqa: E402
+from core.settings import Settings
 
 # the defect each sample exists for, and the cause g_k answers it with (tests/test_loop.py)
 PURPOSE = {"glossy_dome": "reflection", "step_block": "shadow", "two_tone_plate": "inaccuracy",
@@ -31,8 +32,8 @@ PURPOSE = {"glossy_dome": "reflection", "step_block": "shadow", "two_tone_plate"
 
 def row(name: str, seed: int, resolution: str) -> str:
     part, world = resolve_part(name)
-    loop = FeedbackLoop(part, world, settings.parse_assignments(
-        [f"tc.resolution_px={resolution}"]), seed=seed)
+    loop = FeedbackLoop(part, world, Settings.of(settings.parse_assignments(
+        [f"tc.resolution_px={resolution}"])), seed=seed)
     loop.run()
     cause = PURPOSE[name]
     first_ev = loop.evaluations[0]

@@ -20,7 +20,6 @@ RESULTS.md.
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
 import json
 import sys
@@ -32,10 +31,10 @@ import trimesh
 
 HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE.parent))
-from core import settings  # noqa: E402
-from core.errors import InputError  # noqa: E402
 from core.model.part import load_part  # noqa: E402
 from core.model.samples import cell_defaults, placed_in_cell  # noqa: E402
+from common import (named_parts, part_parser, plan_values, recorded, save_json,  # noqa: E402
+                    table_head)
 
 FINER = {"forearm_housing_x3": 0.002, "forearm_housing_x8": 0.0005}  # tol_linear (file unit)
 
@@ -114,9 +113,9 @@ def run(name, part, world, values, baseline=True) -> dict:
 
 
 def table(rows) -> str:
-    lines = ["| part | triangles | size mm | f0 | views | coverage | measurable | of measurable "
-             "| Q, stop | plan s (f0+meas / Γ / Λ / g_k; robot) | set cover: views, coverage |",
-             "|---|---|---|---|---|---|---|---|---|---|---|"]
+    lines = table_head("| part | triangles | size mm | f0 | views | coverage | measurable | of "
+                       "measurable | Q, stop | plan s (f0+meas / Γ / Λ / g_k; robot) | set "
+                       "cover: views, coverage |")
     for r in rows:
         if "error" in r:
             lines.append(f"| {r['part']} | error: {r['error']} |")
@@ -134,27 +133,15 @@ def table(rows) -> str:
 
 
 def main(argv=None):
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--parts", help="comma-separated names (default: all)")
-    parser.add_argument("--max-iter", type=int, default=5)
-    parser.add_argument("--resolution", default="320x256")
+    parser = part_parser(__doc__, HERE / "real_results.json", max_iter=5,
+                         out_help="the results' JSON file; - for none")
     parser.add_argument("--no-baseline", action="store_true", help="skip the set-cover baseline")
-    parser.add_argument("--out", default=str(HERE / "real_results.json"),
-                        help="the results' JSON file; - for none")
     args = parser.parse_args(argv)
-    values = settings.parse_assignments([f"tc.resolution_px={args.resolution}",
-                                         f"loop.max_iter={args.max_iter}"])
-    rows = []
-    for name, part, world, kind in parts(args.parts.split(",") if args.parts else None):
-        try:
-            row = run(name, part, world, values, baseline=not args.no_baseline)
-        except InputError as exc:  # recorded, not hidden
-            row = {"part": name, "error": str(exc)}
-        row["kind"] = kind
-        rows.append(row)
-        print(json.dumps(row), file=sys.stderr, flush=True)
-    if args.out != "-":
-        Path(args.out).write_text(json.dumps(rows, indent=1))
+    values = plan_values(args.resolution, args.max_iter)
+    rows = [recorded(lambda: run(name, part, world, values, baseline=not args.no_baseline),
+                     {"part": name}, kind)
+            for name, part, world, kind in named_parts(parts, args.parts)]
+    save_json(args.out, rows)
     print(table(rows))
     done = [r for r in rows if "error" not in r]
     if done:

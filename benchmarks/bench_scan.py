@@ -20,7 +20,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from timing import best_of  # noqa: E402
 from core.model.constraints import TaskConstraints  # noqa: E402
 from core.model.samples import load_sample  # noqa: E402
-from core.scanner import sensor_rays, build_world_scene, measure  # noqa: E402
+from core.model.sensor import build_sensor  # noqa: E402
+from core.scanner import build_world_scene, measure  # noqa: E402
 from core.model.viewpoint import looking_at, sensor_frame  # noqa: E402
 
 
@@ -33,9 +34,9 @@ def main(repeats: int = 5):
     print(f"{'resolution':>11}  {'hit px':>8}  {'measure s':>9}  {'floor s':>8}  {'ratio':>5}  "
           f"{'peak MB':>7}")
     for resolution in ((640, 512), (1280, 1024)):
-        tc = TaskConstraints(resolution_px=resolution)
+        device = build_sensor(TaskConstraints(resolution_px=resolution))
         pose = sensor_frame(view)
-        d = sensor_rays(tc) @ pose[:3, :3].T.astype(np.float32)
+        d = device.rays @ pose[:3, :3].T.astype(np.float32)
         rays = o3d.core.Tensor(np.hstack([np.broadcast_to(pose[:3, 3].astype(np.float32),
                                                           d.shape), d]))
 
@@ -43,13 +44,13 @@ def main(repeats: int = 5):
             ws.scene.cast_rays(rays)
             ws.scene.cast_rays(rays)
 
-        scan = measure(ws, view, tc, rng=0)  # warm caches
+        scan = measure(ws, view, device, rng=0)  # warm caches
         t_floor, t_measure = [], []
         for k in range(repeats):
             t_floor.append(best_of(floor, 1))
-            t_measure.append(best_of(lambda: measure(ws, view, tc, rng=k), 1))
+            t_measure.append(best_of(lambda: measure(ws, view, device, rng=k), 1))
         tracemalloc.start()
-        measure(ws, view, tc, rng=0)
+        measure(ws, view, device, rng=0)
         peak = tracemalloc.get_traced_memory()[1] / 2 ** 20
         tracemalloc.stop()
         hits = int((scan.causes != 1).sum())

@@ -25,11 +25,12 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 from core import settings  # noqa: E402
 from core.feedback.loop import FeedbackLoop  # noqa: E402
 from core.model.samples import resolve_part  # noqa: E402
+from core.settings import Settings
 
 
 def run(name: str, seed: int, values: dict) -> dict:
     part, world = resolve_part(name)  # placed in the cell, as the command line does
-    loop = FeedbackLoop(part, world, values, seed=seed)
+    loop = FeedbackLoop(part, world, Settings.of(values), seed=seed)
     loop.run()
     last = loop.records[-1]
     return {"views": len(loop.viewpoints), "k": loop.stop["k"], "Q": last.q,

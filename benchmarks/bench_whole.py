@@ -23,7 +23,6 @@ in RESULTS.md.
 
 from __future__ import annotations
 
-import argparse
 import json
 import re
 import statistics
@@ -33,11 +32,12 @@ from pathlib import Path
 
 HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE.parent))
-from core import settings  # noqa: E402
 from core.errors import InputError  # noqa: E402
 from core.feedback.setup_cache import forget_setups, keep_setups_in  # noqa: E402
 from core.cli.report import plan_report  # noqa: E402
 from core.model.samples import placed_in_cell  # noqa: E402
+from common import named_parts, part_parser, plan_values, save_json, table_head  # noqa: E402
+from core.settings import Settings
 
 
 def parts(names=None):
@@ -50,7 +50,7 @@ def plan(part, world, values: dict, seed: int) -> dict:
     """One plan's figures: its report, its time and its Γ time (s), cold: f0 and the
     measurable surface computed, not read from an earlier plan's setup."""
     forget_setups(files=False)
-    placed = placed_in_cell(part, world, values)
+    placed = placed_in_cell(part, world, Settings.of(values))
     start = time.perf_counter()
     report = plan_report(placed, world, values, seed=seed)
     seconds = time.perf_counter() - start
@@ -75,22 +75,16 @@ def plan(part, world, values: dict, seed: int) -> dict:
 
 
 def main(argv=None):
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--parts", help="comma-separated names (default: all)")
+    parser = part_parser(__doc__, HERE / "whole_results.json", max_iter=3)
     parser.add_argument("--plate", type=float, default=800.0, help="turntable diameter (mm)")
-    parser.add_argument("--resolution", default="320x256")
-    parser.add_argument("--max-iter", type=int, default=3)
     parser.add_argument("--seed", type=int, default=1)
-    parser.add_argument("--out", default=str(HERE / "whole_results.json"))
     args = parser.parse_args(argv)
     keep_setups_in(None)  # every plan computes its own (memory only, forgotten before each)
-    base = [f"tc.resolution_px={args.resolution}", f"loop.max_iter={args.max_iter}"]
-    cells = {"paper": settings.parse_assignments(base),
-             "whole": settings.parse_assignments(base + [
-                 "cell.turntable=true", f"cell.turntable_diameter_mm={args.plate:g}",
-                 "cell.setups=2"])}
+    cells = {"paper": plan_values(args.resolution, args.max_iter),
+             "whole": plan_values(args.resolution, args.max_iter, "cell.turntable=true",
+                                  f"cell.turntable_diameter_mm={args.plate:g}", "cell.setups=2")}
     rows = []
-    for name, part, world, kind in parts(args.parts.split(",") if args.parts else None):
+    for name, part, world, kind in named_parts(parts, args.parts):
         row = {"part": name, "kind": kind, "triangles": part.n_triangles,
                "bbox_mm": [round(float(v), 1) for v in part.bbox_mm]}
         for cell, values in cells.items():
@@ -109,13 +103,11 @@ def main(argv=None):
                         row[cell]["then"] = str(again)
         rows.append(row)
         print(json.dumps(row), file=sys.stderr, flush=True)
-    if args.out != "-":
-        Path(args.out).write_text(json.dumps(rows, indent=1))
-    print("| part | kind | paper: coverage (of the surface above the table) | whole: coverage "
-          "(of all of M) | any view could | ratio | views, setups, table angles | reached, "
-          "colliding | setup 2 registration rms (mm), within 3σ | map within 2u | plan s "
-          "| 3 Γ + 10 s |")
-    print("|---|---|---|---|---|---|---|---|---|---|---|---|")
+    save_json(args.out, rows)
+    print(*table_head("| part | kind | paper: coverage (of the surface above the table) | whole: "
+                      "coverage (of all of M) | any view could | ratio | views, setups, table "
+                      "angles | reached, colliding | setup 2 registration rms (mm), within 3σ | "
+                      "map within 2u | plan s | 3 Γ + 10 s |"), sep="\n")
     ratios = []
     for r in rows:
         paper, whole = r["paper"], r["whole"]

@@ -243,6 +243,67 @@ def build(section: str, values: dict[str, object] | None = None):
     return section_class(section)(**kwargs)
 
 
+@dataclasses.dataclass(frozen=True, eq=False)
+class Settings:
+    """Every section's record, built from dotted names and checked at once: what the planner,
+    the cell and the reports take below the command line and the app, which read the names
+    (``--set``, a TOML file, the widgets) and make one with :meth:`of`.
+
+    Attributes
+    ----------
+    tc : TaskConstraints
+    sensor : SensorConfig
+    material : PhongMaterial
+    world : WorldSettings
+    plan : PlanSettings
+    loop : LoopSettings
+    map : MapSettings
+    robot : RobotSettings
+    cell : CellSettings
+    given : dict
+        The dotted names set over the defaults, as they were given: what a report lists and
+        a finished plan is named by.
+
+    Examples
+    --------
+    >>> chosen = Settings.of(parse_assignments(["tc.standoff_mm=550"]))
+    >>> chosen.tc.standoff_mm, chosen.loop == Settings.of().loop
+    (550.0, True)
+    >>> chosen.but({"loop.max_iter": 2}).given
+    {'tc.standoff_mm': 550.0, 'loop.max_iter': 2}
+    """
+
+    # the sections' classes (SECTIONS) each import this module's `setting`; the annotations
+    # name them without importing them
+    tc: TaskConstraints
+    sensor: SensorConfig
+    material: PhongMaterial
+    world: WorldSettings
+    plan: PlanSettings
+    loop: LoopSettings
+    map: MapSettings
+    robot: RobotSettings
+    cell: CellSettings
+    given: dict = dataclasses.field(default_factory=dict)
+
+    @classmethod
+    def of(cls, values: typing.Mapping[str, object] | None = None) -> Settings:
+        """The records of ``values`` (dotted names, typed) over the defaults; names of no
+        section are ignored, as :func:`build` ignores them.
+
+        Raises
+        ------
+        InputError
+            A value some section's record refuses.
+        """
+        given = dict(values or {})
+        return cls(**{section: build(section, given) for section in SECTIONS}, given=given)
+
+    def but(self, values: typing.Mapping[str, object]) -> Settings:
+        """These settings with ``values`` (dotted names) set over them."""
+        return Settings.of({**self.given, **values})
+
+
 def as_dict(obj) -> dict[str, object]:
     """The settings of one dataclass instance by dotted name (inverse of :func:`build`)."""
     section = next(s for s in SECTIONS if isinstance(obj, section_class(s)))

@@ -24,9 +24,11 @@ from core.errors import InputError
 from core.runtime.gate import Gate
 from core.feedback.loop import FeedbackLoop
 from core.model.part import load_isolated
+from core.model.sensor import build_sensor
 from core.planning.placement import auto_place
 from core.robot import arm
 from core.model.samples import load_sample, placed_in_cell
+from core.settings import Settings
 
 # the libraries and core, imported by now, live as long as the server: out of every later
 # collection, so the full collection of each memory.trim walks only what sessions made
@@ -77,11 +79,11 @@ def current():
     names it for the caches, placement included."""
     part, world = part_source()
     try:
-        part = placed_in_cell(part, world, values())
+        part = placed_in_cell(part, world, Settings.of(values()))
     except InputError as exc:  # settings that came in past propose's checks
         st.error(f"{exc}. The part's default placement is used instead.")
         try:
-            part = placed_in_cell(part, world, without_placement(values()))
+            part = placed_in_cell(part, world, Settings.of(without_placement(values())))
         except InputError as again:
             st.error(str(again))
             st.stop()
@@ -97,7 +99,7 @@ def without_placement(mapping: dict) -> dict:
 def check_new_part(part, world) -> None:
     """Raise :class:`InputError` unless a newly chosen part fits the cell at its default
     place on the table (so the session never holds a part it cannot place)."""
-    placed_in_cell(part, world, without_placement(values()))
+    placed_in_cell(part, world, Settings.of(without_placement(values())))
 
 
 def forget_placement() -> None:
@@ -124,7 +126,7 @@ def cell_settings(part, mapping: dict | None = None):
 
 @st.cache_resource(show_spinner=False, max_entries=8)
 def _placements(part_key, _part, search_key: tuple, _progress=None):
-    return auto_place(_part, dict(search_key), _progress)
+    return auto_place(_part, Settings.of(dict(search_key)), _progress)
 
 
 def best_placements(part, key, progress=None):
@@ -159,7 +161,7 @@ def propose(changes: dict, sections=None) -> bool:
         for section in sections or settings.SECTIONS:
             settings.build(section, trial)
         if "cell" in changed:
-            placed_in_cell(*part_source(), trial)
+            placed_in_cell(*part_source(), Settings.of(trial))
         if "robot" in changed:
             arm(settings.build("robot", trial))
     except InputError as exc:
@@ -230,7 +232,7 @@ def finished_plan(part_key, _part, _world, settings_key: tuple, seed: int) -> Fe
     per server and slimmed, and kept on disk for the next server
     (:func:`core.runtime.plan_cache.finished`). It is finished, so sessions may share it: nothing
     can step it further."""
-    loop = plan_cache.finished(_part, _world, dict(settings_key), seed)
+    loop = plan_cache.finished(_part, _world, Settings.of(dict(settings_key)), seed)
     _finished_keys().add((part_key, settings_key, seed))
     return loop
 
@@ -379,5 +381,5 @@ def calibration_for(resolution: str, seed: int):
 
     values = {**TYPICAL_ERRORS, **settings.parse_assignments([f"tc.resolution_px={resolution}"])}
     tc = settings.build("tc", values)
-    return calibrate(tc, settings.build("sensor", values), settings.build("world", values),
-                     seed=seed), tc
+    return calibrate(build_sensor(tc, settings.build("sensor", values)),
+                     settings.build("world", values), seed=seed), tc

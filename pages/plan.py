@@ -16,6 +16,7 @@ from core.cli.report import iteration_rows
 from core.feedback.setups import second_setup, unmeasured_share, wants_second, whole_block
 from pages import common
 from viz.figures import MAX_BROWSER_POINTS, convergence_figure, plan_figure, robot_figure
+from core.settings import Settings
 
 common.page_start()
 
@@ -44,7 +45,7 @@ if buttons[0].button("Plan V0 (f0)", type="primary", key="start",
     try:
         with st.spinner("f0 and the measurable surface..."):
             st.session_state["loop"] = common.gated(lambda: FeedbackLoop(
-                part, world, dict(common.values()), seed=common.seed()))
+                part, world, Settings.of(dict(common.values())), seed=common.seed()))
             st.session_state["loop_key"] = common.plan_key()
     except InputError as exc:
         st.error(str(exc))
@@ -130,7 +131,7 @@ if mode != "1" and setups[0].stop is not None and len(setups) == 1:
         try:
             with st.spinner("Setup 2: its resting pose, f0 and the measurable surface..."):
                 second = common.gated(lambda: second_setup(
-                    setups[0], setups[0].part, world, dict(setups[0].values), setups[0].seed,
+                    setups[0], setups[0].part, world, setups[0].chosen, setups[0].seed,
                     setups[0].calibration))
         except InputError as exc:
             st.error(str(exc))

@@ -8,6 +8,7 @@ from core import settings
 from core.errors import InputError
 from core.cli.export import cause_image
 from core.scanner import CAUSE_NAMES, build_world_scene, measure
+from core.model.sensor import build_sensor
 from core.model.viewpoint import looking_at
 from pages import common
 from viz.figures import preview_figure
@@ -117,7 +118,7 @@ def preview(part_key, _part, _world, settings_key, view_key, seed):
     direction = [-np.sin(t) * np.cos(a), -np.sin(t) * np.sin(a), -np.cos(t)]
     tc = settings.build("tc", values)
     view = looking_at(target, direction, tc.standoff_mm, shots=shot_count)
-    return measure(scene, view, tc, settings.build("sensor", values), rng=seed,
+    return measure(scene, view, build_sensor(tc, settings.build("sensor", values)), rng=seed,
                    keep_images=True)
 
 

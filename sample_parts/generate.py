@@ -31,6 +31,14 @@ DARK_PAINT = {"ka": 0.1, "kd": 0.8, "ks": 0.02, "n": 5.0, "albedo": 0.06}
 CELL = {"translation_mm": [550.0, 0.0, -500.0], "rotation_deg_xyz": [0.0, 0.0, 0.0]}
 
 
+def _spec(name, description, demonstrates, materials, deviation=(), placement=CELL):
+    """A sample's world description, in the JSON's key order: its name, what it is and what it
+    demonstrates, its mesh ``NAME.stl``, its materials, deviations and placement."""
+    return {"name": name, "description": description, "demonstrates": demonstrates,
+            "mesh": f"{name}.stl", "materials": materials, "deviation": list(deviation),
+            "placement": placement}
+
+
 def _hat_profile(height):
     """(m, 2) float: the pillar's hat section (y, z) in mm, flange to flange, bends rounded."""
     corners = np.array([[-100.0, 0], [-70, 0], [-40, height], [40, height], [70, 0], [100, 0]])
@@ -109,17 +117,14 @@ def pillar():
     top = mesh.triangles_center[:, 2] > arch.max() + 40
     if mesh.face_normals[top, 2].mean() < 0:  # wound so that the top faces up
         mesh = trimesh.Trimesh(vertices, faces[:, ::-1], process=False)
-    spec = {
-        "name": "pillar",
-        "description": "stamped sheet-metal pillar, hat section with flanges and five holes",
-        "demonstrates": "the paper's m32510 case: glossy bare steel, curved, a proud left side",
-        "mesh": "pillar.stl",
-        "materials": [{"name": "bare steel", "material": STEEL}],
+    spec = _spec(
+        "pillar", "stamped sheet-metal pillar, hat section with flanges and five holes",
+        "the paper's m32510 case: glossy bare steel, curved, a proud left side",
+        [{"name": "bare steel", "material": STEEL}],
         # the left side (x < 0) is squeezed up: +0.4 mm at the left end, none past x = -20 mm
-        "deviation": [{"type": "ramp", "axis": [1, 0, 0], "full_at_mm": -250.0,
-                       "zero_at_mm": -20.0, "amplitude_mm": 0.4}],
-        "placement": {"translation_mm": [550.0, 0.0, -500.0], "rotation_deg_xyz": [0, 0, 90]},
-    }
+        [{"type": "ramp", "axis": [1, 0, 0], "full_at_mm": -250.0, "zero_at_mm": -20.0,
+          "amplitude_mm": 0.4}],
+        {"translation_mm": [550.0, 0.0, -500.0], "rotation_deg_xyz": [0, 0, 90]})
     return mesh, spec
 
 
@@ -135,15 +140,9 @@ def step_block():
                                    box((-40, -80, 0), (-15, 80, 85))], engine="manifold")
     mesh = trimesh.boolean.difference([solid, box((10, -35, 15), (80, 35, 61))],
                                       engine="manifold")
-    spec = {
-        "name": "step_block",
-        "description": "machined block with three steps and a 70 x 70 x 45 mm pocket",
-        "demonstrates": "self-occlusion: walls and the pocket shadow the projector",
-        "mesh": "step_block.stl",
-        "materials": [{"name": "machined aluminium", "material": MACHINED}],
-        "deviation": [],
-        "placement": CELL,
-    }
+    spec = _spec("step_block", "machined block with three steps and a 70 x 70 x 45 mm pocket",
+                 "self-occlusion: walls and the pocket shadow the projector",
+                 [{"name": "machined aluminium", "material": MACHINED}])
     return mesh, spec
 
 
@@ -158,16 +157,11 @@ def glossy_dome():
     profile = np.vstack([cap, [[0.0, 0.0]]])  # the cap's foot, then across its flat base
     # revolve wants the profile ending on the axis at both ends, going round counter-clockwise
     mesh = trimesh.creation.revolve(profile[::-1], sections=64)
-    spec = {
-        "name": "glossy_dome",
-        "description": "shallow polished steel dome, 240 mm across and 30 mm high",
-        "demonstrates": "glossy spots: specular glare where the projector mirrors into the camera",
-        "mesh": "glossy_dome.stl",
-        "materials": [{"name": "polished steel", "material": POLISHED}],
-        "deviation": [{"type": "gaussian", "center_mm": [45.0, 20.0, 25.0], "sigma_mm": 15.0,
-                       "amplitude_mm": -0.15}],
-        "placement": CELL,
-    }
+    spec = _spec("glossy_dome", "shallow polished steel dome, 240 mm across and 30 mm high",
+                 "glossy spots: specular glare where the projector mirrors into the camera",
+                 [{"name": "polished steel", "material": POLISHED}],
+                 [{"type": "gaussian", "center_mm": [45.0, 20.0, 25.0], "sigma_mm": 15.0,
+                   "amplitude_mm": -0.15}])
     return mesh, spec
 
 
@@ -175,18 +169,12 @@ def two_tone_plate():
     """A flat 300 x 200 x 8 mm plate, its left half painted dark and its right half light."""
     mesh = trimesh.creation.box((300.0, 200.0, 8.0))
     mesh.apply_translation([0, 0, 4.0])
-    spec = {
-        "name": "two_tone_plate",
-        "description": "flat plate, dark paint on the left half, light paint on the right",
-        "demonstrates": "low contrast: dark paint weakens fringe modulation and raises noise",
-        "mesh": "two_tone_plate.stl",
-        "materials": [{"name": "light paint", "material": LIGHT_PAINT},
-                      {"name": "dark paint", "material": DARK_PAINT,
-                       "region": {"type": "halfspace", "point_mm": [0, 0, 0],
-                                  "normal": [-1, 0, 0]}}],
-        "deviation": [],
-        "placement": CELL,
-    }
+    spec = _spec("two_tone_plate",
+                 "flat plate, dark paint on the left half, light paint on the right",
+                 "low contrast: dark paint weakens fringe modulation and raises noise",
+                 [{"name": "light paint", "material": LIGHT_PAINT},
+                  {"name": "dark paint", "material": DARK_PAINT,
+                   "region": {"type": "halfspace", "point_mm": [0, 0, 0], "normal": [-1, 0, 0]}}])
     return mesh, spec
 
 

@@ -13,16 +13,17 @@ from core.model import sensor as instrument
 from core.model.constraints import TaskConstraints
 from core.errors import InputError
 from core.scanner import build_world_scene, measure
-from core.model.sensor import SensorConfig
+from core.model.sensor import SensorConfig, build_sensor
 
 TC = TaskConstraints(resolution_px=(640, 512))
 SENSOR = SensorConfig()
+DEVICE = build_sensor(TC, SENSOR)
 WORLD = settings.build("world", calib.TYPICAL_ERRORS)
 
 
 @pytest.fixture(scope="module")
 def calibration():
-    return calib.calibrate(TC, SENSOR, WORLD, seed=0)
+    return calib.calibrate(DEVICE, WORLD, seed=0)
 
 
 @pytest.fixture(scope="module")
@@ -33,9 +34,9 @@ def plate_scans(calibration):
     view = calib.judging_view(TC)
     ws = build_world_scene(part, plate, calib._rig(WORLD))
     ideal = build_world_scene(part, plate, calib._rig(settings.build("world", {})))
-    return (measure(ws, view, TC, SENSOR, rng=7), measure(ws, view, TC, SENSOR, rng=7,
+    return (measure(ws, view, DEVICE, rng=7), measure(ws, view, DEVICE, rng=7,
                                                            calibration=calibration),
-            measure(ideal, view, TC, SENSOR, rng=7))
+            measure(ideal, view, DEVICE, rng=7))
 
 
 def test_recovered_intrinsics_and_distortion_match_the_worlds_lens(calibration):
@@ -73,7 +74,7 @@ def test_flat_plate_is_five_times_flatter_after_calibration_and_within_noise(pla
 
 def test_gamma_ripple_is_gone_after_the_phase_correction(plate_scans):
     before, after, _ = plate_scans
-    rippled, corrected = (calib.ripple(s, TC, SENSOR) for s in (before, after))
+    rippled, corrected = (calib.ripple(s, DEVICE) for s in (before, after))
     # 4-step decoding puts a gamma's harmonics at 4 x the fringe frequency
     assert int(np.argmax(rippled["amplitude_rad"])) + 1 == SENSOR.phase_steps
     assert rippled["peak_rad"] > 0.005
@@ -110,7 +111,8 @@ def test_a_calibration_for_another_camera_is_refused(calibration):
     ws = build_world_scene(part, plate, calib._rig(WORLD))
     other = dataclasses.replace(TC, resolution_px=(320, 256))
     with pytest.raises(InputError, match="made for tc.resolution_px=640x512"):
-        measure(ws, calib.judging_view(other), other, SENSOR, calibration=calibration)
+        measure(ws, calib.judging_view(other), build_sensor(other, SENSOR),
+                calibration=calibration)
 
 
 def test_bad_calibration_files_are_input_errors(tmp_path):

@@ -9,6 +9,7 @@ from core.model.cell import CellSettings, place, stable_poses
 from core.errors import InputError
 from core.model.part import load_part
 from core.model.samples import load_sample, resolve_part, sample_names
+from core.settings import Settings
 
 
 def plate(transform=None):
@@ -62,7 +63,7 @@ def test_a_placement_off_the_table_or_inside_the_arm_is_refused_with_what_to_do(
 def test_cell_settings_work_from_the_command_line_syntax():
     values = settings.parse_assignments(["cell.turn_deg=30", "cell.offset_mm=10x-20",
                                          "cell.pose=0"])
-    part, _ = resolve_part("step_block", values=values)
+    part, _ = resolve_part("step_block", chosen=Settings.of(values))
     assert part.cell["turn_deg"] == 30.0 and part.cell["offset_mm"] == [10.0, -20.0]
     with pytest.raises(InputError, match="cell.pose"):
         settings.build("cell", settings.parse_assignments(["cell.pose=-3"]))
@@ -121,8 +122,8 @@ def test_a_sheet_with_no_thickness_rests_on_the_table_and_is_measured(curved):
     part = place(sheet, CellSettings())
     assert part.cell["file_orientation"]  # the file's z-up: front up, convex side up
     np.testing.assert_allclose(part.placed().bounds[0, 2], -500.0, atol=1e-9)  # on the table
-    loop = FeedbackLoop(part, None, settings.parse_assignments(
-        ["tc.resolution_px=160x128", "loop.max_iter=0"]))
+    loop = FeedbackLoop(part, None, Settings.of(settings.parse_assignments(
+        ["tc.resolution_px=160x128", "loop.max_iter=0"])))
     loop.run()
     assert loop.records[0].coverage > 0.9  # V0 measures the sheet's front from above
 
@@ -212,13 +213,13 @@ def test_with_two_setups_auto_placement_ranks_by_what_the_pair_measures_of_the_w
 
     part, world = load_sample("step_block")
     values = settings.parse_assignments(["tc.resolution_px=320x256", "cell.setups=2"])
-    ranked = auto_place(part, values)
+    ranked = auto_place(part, Settings.of(values))
     paired = ranked[:PAIRED]
     assert all(s.second_pose is not None and s.second_pose != s.pose for s in paired)
     wholes = [round(s.whole_coverage, 2) for s in paired]
     assert wholes == sorted(wholes, reverse=True)
     # a second setup shows the block's base, which no placement of one setup can
-    alone = auto_place(part, settings.parse_assignments(["tc.resolution_px=320x256"]))
+    alone = auto_place(part, Settings.of(settings.parse_assignments(["tc.resolution_px=320x256"])))
     base = 240.0 * 160.0 / part.area_mm2  # the base's share of the whole surface
     assert paired[0].whole_coverage > alone[0].coverage * (1 - base) + 0.5 * base
     assert "predicted_whole_coverage" in paired[0].as_dict()

@@ -17,6 +17,7 @@ from core import settings
 from core.feedback.setup_cache import forget_setups, keep_setups_in
 from core.cli.report import plan_report
 from core.model.samples import resolve_part
+from core.settings import Settings
 
 ROOT = Path(__file__).resolve().parent.parent
 PART, SEED = "pillar", 0  # the quickest sample to plan: about 5 s at this resolution
@@ -49,7 +50,7 @@ def recheck(report_path: str, part_name: str = PART, assignments=None, units=Non
     from core.model.turntable import Turntable
 
     values = VALUES if assignments is None else settings.parse_assignments(assignments)
-    part, _ = resolve_part(part_name, units, values)
+    part, _ = resolve_part(part_name, units, Settings.of(values))
     report = json.loads(Path(report_path).read_text())
     placement = np.array(report["robot"]["part_placement_mm"])
     if not np.allclose(placement, part.placement, atol=1e-6):  # a second setup's report
@@ -106,9 +107,9 @@ def plans(tmp_path_factory):
     before = keep_setups_in(root / "setups")
     forget_setups(files=False)
     try:
-        part, world = resolve_part(PART, None, VALUES)
+        part, world = resolve_part(PART, None, Settings.of(VALUES))
         plan_report(part, world, VALUES, seed=SEED, out=root / "cold")
-        other, other_world = resolve_part("two_tone_plate", None, VALUES)
+        other, other_world = resolve_part("two_tone_plate", None, Settings.of(VALUES))
         plan_report(other, other_world, {**VALUES, "loop.max_iter": 0}, seed=3)
         plan_report(part, world, VALUES, seed=SEED, out=root / "after others")
     except BaseException:

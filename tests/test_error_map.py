@@ -8,9 +8,9 @@ from core import settings
 from core.evaluation.error_map import MapSettings, curvature_deg, error_map, inspect, thin
 from core.errors import InputError
 from core.cli.export import deviation_colours
-from core.feedback.loop import FeedbackLoop
 from core.evaluation.registration import register
 from core.model.samples import load_sample
+from tests.plans import exact_v0
 
 
 def test_signed_distance_matches_the_closed_form_of_a_triangle():
@@ -107,11 +107,7 @@ def test_nothing_measured_says_so():
 @pytest.fixture(scope="module")
 def pillar_v0_map():
     """V0's scans of the pillar with an exact robot, and their error map."""
-    part, world = load_sample("pillar")
-    values = settings.parse_assignments(["tc.resolution_px=640x512", "world.pose_error_mm=0",
-                                         "world.pose_error_deg=0", "loop.max_iter=0"])
-    loop = FeedbackLoop(part, world, values, seed=3)
-    loop.run()
+    part, world, loop = exact_v0("pillar", "640x512", seed=3)
     _, emap, outliers = inspect(loop.surf.mesh, np.concatenate([s.points for s in loop.scans]))
     local = trimesh.transform_points(emap.foot, np.linalg.inv(part.placement))
     return loop, emap, world.deviation_at(local), local

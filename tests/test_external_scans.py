@@ -27,6 +27,7 @@ from core.model.samples import load_sample, resolve_part
 from core.scanner import build_world_scene
 from core.settings import build, parse_assignments
 from core.model.viewpoint import looking_at
+from core.settings import Settings
 
 ROOT = Path(__file__).resolve().parent.parent
 PART, SEED = "glossy_dome", 1
@@ -56,7 +57,7 @@ def planned(tmp_path_factory):
 def read_back(scans: Path):
     """The folder read and stepped through the loop, as ``python -m core loop`` does."""
     header, values = scan_folder.read_header(scans)
-    part, _ = resolve_part(PART, None, values)
+    part, _ = resolve_part(PART, None, Settings.of(values))
     scan_folder.check_part(header, part)
     return part, scan_folder.read_scans(scans, header, values, part), values
 
@@ -111,7 +112,7 @@ def test_read_back_gives_the_in_process_coverage_q_and_next_views(planned):
     part, read, values = read_back(scans)
     assert [len(r) for r in read.rounds] == [
         sum(v["k"] == k for v in report["viewpoints"]) for k in range(len(read.rounds))]
-    loop = FeedbackLoop(part, None, values, seed=SEED)  # no world: M alone
+    loop = FeedbackLoop(part, None, Settings.of(values), seed=SEED)  # no world: M alone
     assert same_views([v for v in report["viewpoints"] if v["k"] == 0], loop.pending)
     for k, round_ in enumerate(read.rounds):
         record = loop.step(round_)
@@ -132,7 +133,7 @@ def test_read_back_gives_the_in_process_coverage_q_and_next_views(planned):
 def test_scans_in_another_order_take_their_planned_views_and_unplanned_ones_join_v(planned):
     _, scans = planned
     part, read, values = read_back(scans)
-    loop = FeedbackLoop(part, None, values, seed=SEED)
+    loop = FeedbackLoop(part, None, Settings.of(values), seed=SEED)
     loop.step(read.rounds[0])
     first, second = loop.pending
     of_first, of_second = read.rounds[1]
@@ -214,7 +215,7 @@ def test_points_alone_give_a_measured_sigma_near_the_truth_and_holes_of_no_known
     assert 0.7 < measured / truth < 1.4
     assert 0.7 < measured / np.median(given.sigma_normal_mm) < 1.4
     # Λ runs on them; without cause maps it cannot tell the glare hole from any other
-    loop = FeedbackLoop(part, None, values, seed=SEED)
+    loop = FeedbackLoop(part, None, Settings.of(values), seed=SEED)
     record = loop.step(read.rounds[0])
     made = report["iterations"][0]
     assert made["defects"]["reflection"] > 0 and record.defects["reflection"] == 0

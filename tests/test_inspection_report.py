@@ -15,6 +15,7 @@ from core.cli.inspection_report import TABLE1, inspection_html, write_inspection
 from core.cli.report import plan_report
 from core.model.samples import resolve_part
 from tests.browser import SHOTS, browser_page, image_spread
+from core.settings import Settings
 
 # small plans of the pillar, as `python -m core plan pillar --set ...` writes them: one setup
 # to its stop (V0's scan and g_k's step), and two setups of V0's scans alone (the layout of
@@ -31,7 +32,7 @@ def plans(tmp_path_factory):
     for name, assignments in PLANS.items():
         folder = tmp_path_factory.mktemp("inspection") / "pillar"
         values = settings.parse_assignments(assignments)
-        part, world = resolve_part("pillar", None, values)
+        part, world = resolve_part("pillar", None, Settings.of(values))
         plan_report(part, world, values, seed=0, out=folder)
         path = write_inspection_report(folder)
         assert path == folder / "report.html"

@@ -21,9 +21,10 @@ from core.planning.feedback import feedback_viewpoints, mirror_angle_deg
 from core.model.reflectance import PhongMaterial
 from core.model.samples import load_sample
 from core.scanner import build_world_scene, measure
-from core.model.sensor import SensorConfig
+from core.model.sensor import SensorConfig, build_sensor
 from core.model.viewpoint import looking_at
 from tests.plans import planned
+from core.settings import Settings
 
 SMALL = settings.parse_assignments(["tc.resolution_px=320x256"])
 STOPS = {"converged", "max_iterations", "no_new_viewpoints"}
@@ -67,7 +68,7 @@ def test_pillar_q_never_rises_when_the_robot_is_exact():
     part, world = load_sample("pillar")
     values = {**SMALL, **settings.parse_assignments(["world.pose_error_mm=0",
                                                      "world.pose_error_deg=0"])}
-    loop = FeedbackLoop(part, world, values, seed=2)
+    loop = FeedbackLoop(part, world, Settings.of(values), seed=2)
     loop.run()
     q = np.array([r.q for r in loop.records])
     assert loop.stop["reason"] == "converged"
@@ -82,8 +83,8 @@ def test_two_tone_plate_dark_paint_gets_closer_views_with_more_shots(runs):
     assert added and all(v.shots > 1 or v.standoff_mm < 600 for v in added)
     # the dark half's top (part x < 0, base x < 550): its fused σ falls from V0's
     dark = (loop.surf.points[:, 0] < 540) & (loop.surf.points[:, 2] > -493)
-    v0 = evaluate(loop.surf, loop.measurable, loop.scans[:first.new_viewpoints], loop.tc,
-                  loop.sensor)
+    v0 = evaluate(loop.surf, loop.measurable, loop.scans[:first.new_viewpoints],
+                  loop.ctx.device)
     assert np.median(loop.evaluation.sigma_mm[dark]) < 0.8 * np.median(v0.sigma_mm[dark])
     assert loop.records[-1].sigma_mm < 0.8 * first.sigma_mm
 
@@ -125,8 +126,8 @@ def test_glare_on_the_dome_becomes_a_reflection_defect_and_a_view_that_fills_it(
     measurable = np.ones(len(surf.points), bool)
     top = part.placed().bounds[1]
     view = looking_at([550.0, 0.0, top[2]], [0, 0, -1], 600.0)
-    scans = [measure(ws, view, tc, sensor, rng=3)]
-    first = evaluate(surf, measurable & (surf.normals[:, 2] > 0.5), scans, tc, sensor)
+    scans = [measure(ws, view, build_sensor(tc, sensor), rng=3)]
+    first = evaluate(surf, measurable & (surf.normals[:, 2] > 0.5), scans, build_sensor(tc, sensor))
     glare = [h for h in first.holes if h.cause == "reflection"]
     assert glare and max(h.area_mm2 for h in glare) > 100.0
     new = feedback_viewpoints(surf, first, [view], 1, PlanContext(tc, sensor, material))
@@ -134,10 +135,11 @@ def test_glare_on_the_dome_becomes_a_reflection_defect_and_a_view_that_fills_it(
     assert reflection
     spot = max(glare, key=lambda h: h.area_mm2).samples
     # the new view puts the camera out of the projector's mirror direction over the spot
-    assert np.median(mirror_angle_deg(surf, spot, reflection[0], tc, sensor)) > \
-        np.median(mirror_angle_deg(surf, spot, view, tc, sensor)) + 5
-    scans.append(measure(ws, reflection[0], tc, sensor, rng=4))
-    second = evaluate(surf, measurable & (surf.normals[:, 2] > 0.5), scans, tc, sensor, first)
+    assert np.median(mirror_angle_deg(surf, spot, reflection[0], build_sensor(tc, sensor))) > \
+        np.median(mirror_angle_deg(surf, spot, view, build_sensor(tc, sensor))) + 5
+    scans.append(measure(ws, reflection[0], build_sensor(tc, sensor), rng=4))
+    second = evaluate(surf, measurable & (surf.normals[:, 2] > 0.5), scans,
+                      build_sensor(tc, sensor), first)
     assert second.covered[spot].mean() > 0.9
 
 
@@ -158,8 +160,9 @@ def test_evaluation_of_a_perfect_plate_has_no_holes_and_sigma_from_the_points():
     tc = TaskConstraints(resolution_px=(640, 512))
     top = surf.normals[:, 2] > 0.9
     # the plate's 300 mm along the field's 320 mm side
-    scan = measure(ws, looking_at([550.0, 0, 0], [0, 0, -1], 600.0, up=(0, 1, 0)), tc, rng=5)
-    ev = evaluate(surf, top, [scan], tc, SensorConfig())
+    scan = measure(ws, looking_at([550.0, 0, 0], [0, 0, -1], 600.0, up=(0, 1, 0)),
+                   build_sensor(tc), rng=5)
+    ev = evaluate(surf, top, [scan], build_sensor(tc, SensorConfig()))
     assert ev.u < 0.01 and ev.covered[top].mean() > 0.99
     # one scan: the fused σ of a sample is the RMS point σ there
     assert ev.sigma == pytest.approx(np.sqrt(np.mean(scan.sigma_mm ** 2)), rel=0.1)
@@ -239,8 +242,9 @@ def test_overlapping_scans_agree_once_aligned_though_the_robot_misplaced_them():
 
     part, ws, surf = flat_plate(0.15, 0.01)
     tc = TaskConstraints(resolution_px=(320, 256))
-    a = measure(ws, looking_at([520.0, 0, 0], [0, 0, -1], 600.0, up=(0, 1, 0)), tc, rng=1)
-    b = measure(ws, looking_at([580.0, 20, 0], [0.2, 0, -1], 600.0, up=(0, 1, 0)), tc, rng=2)
+    device = build_sensor(tc)
+    a = measure(ws, looking_at([520.0, 0, 0], [0, 0, -1], 600.0, up=(0, 1, 0)), device, rng=1)
+    b = measure(ws, looking_at([580.0, 20, 0], [0.2, 0, -1], 600.0, up=(0, 1, 0)), device, rng=2)
     radius = 1.5 * surf.spacing_mm
     (wa, ha), wb = scan_heights(surf, a, radius), scan_heights(surf, b, radius)[0]
     both = (wa > 0) & (wb > 0) & (surf.normals[:, 2] > 0.9)
@@ -276,7 +280,7 @@ def test_the_view_count_does_not_follow_the_noise_seed(own_setups):
     counts, first = [], set()
     for seed in (0, 1, 2):
         forget_setups()  # each f0 computed, not reused: the same whatever the seed
-        fresh = FeedbackLoop(part, world, SMALL, seed=seed)
+        fresh = FeedbackLoop(part, world, Settings.of(SMALL), seed=seed)
         assert not fresh.setup_reused
         loop = planned("pillar", SMALL, seed)  # the whole plan, shared with other tests
         assert loop.stop["reason"] == "converged" and loop.records[-1].q < 0.025, seed
@@ -298,7 +302,7 @@ def test_v_k_reads_scans_that_disagree_not_the_noise_they_agree_within():
         values = settings.parse_assignments([
             "tc.resolution_px=320x256", "loop.max_iter=1", "world.pose_error_mm=0.1",
             f"loop.align_scans={align}"])
-        loop = FeedbackLoop(part, world, values, seed=3)
+        loop = FeedbackLoop(part, world, Settings.of(values), seed=3)
         loop.run()
         v[align] = loop.records[1]
     assert v["false"].v_mm > 0.03
@@ -314,18 +318,18 @@ def test_a_plan_that_reuses_f0_and_its_measurable_surface_is_the_plan_computed_a
     values = settings.parse_assignments(["tc.resolution_px=160x128", "loop.max_iter=1"])
     own_setups.mkdir()
     (own_setups / "setup-0123456789-of-other-code.pkl").write_bytes(b"")
-    fresh = FeedbackLoop(part, world, values, seed=4)
-    again = FeedbackLoop(part, world, values, seed=4)
-    other = FeedbackLoop(part, world, {**values, "loop.w": 0.5, "world.pose_error_mm": 0.05},
-                         seed=5)
-    closer = FeedbackLoop(part, world, {**values, "tc.standoff_mm": 560.0}, seed=4)
+    fresh = FeedbackLoop(part, world, Settings.of(values), seed=4)
+    again = FeedbackLoop(part, world, Settings.of(values), seed=4)
+    other = FeedbackLoop(part, world, Settings.of({**values, "loop.w": 0.5,
+                                                   "world.pose_error_mm": 0.05}), seed=5)
+    closer = FeedbackLoop(part, world, Settings.of({**values, "tc.standoff_mm": 560.0}), seed=4)
     assert (fresh.setup_reused, again.setup_reused, other.setup_reused,
             closer.setup_reused) == (False, True, True, False)
     # one file per setup, for any process; a file of other code is deleted
     assert len(list(own_setups.glob("*.pkl"))) == 2
     assert not (own_setups / "setup-0123456789-of-other-code.pkl").exists()
     forget_setups(files=False)  # as a new process: nothing in memory, the files there
-    read = FeedbackLoop(part, world, values, seed=4)
+    read = FeedbackLoop(part, world, Settings.of(values), seed=4)
     assert read.setup_reused and not read.measurable.flags.writeable
     for loop in (fresh, again, read):
         loop.run()
@@ -352,8 +356,8 @@ def test_plans_that_start_together_compute_their_setup_once(own_setups):
     part, world = load_sample("pillar")
     values = settings.parse_assignments(["tc.resolution_px=160x128", "loop.max_iter=0"])
     with ThreadPoolExecutor(3) as pool:
-        loops = list(pool.map(lambda seed: FeedbackLoop(part, world, values, seed=seed),
-                              range(3)))
+        loops = list(pool.map(
+            lambda seed: FeedbackLoop(part, world, Settings.of(values), seed=seed), range(3)))
     assert sorted(loop.setup_reused for loop in loops) == [False, True, True]
     assert len({tuple(map(id, loop.viewpoints)) for loop in loops}) == 1
     assert len({len(loop.reach_test.answers()[0]) for loop in loops}) == 1
@@ -403,7 +407,7 @@ def test_f0_that_finds_no_view_says_what_to_check(monkeypatch, own_setups):
     with pytest.raises(InputError, match=r"for pillar that the PUMA 560 reaches under these "
                        r"task constraints; check tc.fov_mm, tc.standoff_mm, plan.fixture and "
                        r"the cell \(python -m core place PART finds a placement in reach"):
-        FeedbackLoop(part, world, values)
+        FeedbackLoop(part, world, Settings.of(values))
     with pytest.raises(InputError, match=r"for pillar under these task constraints; check "
                        r"tc.fov_mm, tc.standoff_mm, plan.fixture$"):
-        FeedbackLoop(part, world, {**values, "loop.require_reach": False})
+        FeedbackLoop(part, world, Settings.of({**values, "loop.require_reach": False}))

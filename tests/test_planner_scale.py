@@ -20,6 +20,7 @@ from core.planning.feedback import Cluster, split
 from core.planning.initial import PlanSettings, initial_viewpoints
 from core.planning.setcover import candidates
 from core.model.samples import load_sample
+from core.settings import Settings
 
 TC = TaskConstraints()
 POCKET_TC = TaskConstraints(fov_mm=(100.0, 80.0), standoff_mm=300.0, theta1_deg=45.0,
@@ -118,7 +119,7 @@ def test_the_loop_measures_the_pocket_walls_its_measurable_surface_counts():
     values = settings.parse_assignments([
         "tc.fov_mm=100x80", "tc.standoff_mm=300", "tc.theta1_deg=45", "tc.theta2_deg=45",
         "tc.resolution_px=200x160", "loop.max_iter=3", "loop.require_reach=false"])
-    loop = FeedbackLoop(part, None, values)
+    loop = FeedbackLoop(part, None, Settings.of(values))
     loop.run()
     walls = on_walls(loop.surf.points, loop.surf.normals)
     measurable_walls = walls & loop.measurable

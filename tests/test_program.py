@@ -20,6 +20,7 @@ from core.robot import (RobotSettings, arm, chain, chain_points, configurations,
                         inverse_kinematics, reach)
 from core.model.samples import resolve_part
 from core.model.viewpoint import Viewpoint
+from core.settings import Settings
 
 SMALL = settings.parse_assignments(["tc.resolution_px=320x256"])
 
@@ -31,7 +32,7 @@ def angle_deg(a, b) -> float:
 @pytest.fixture(scope="module")
 def step_block_plan():
     part, world = resolve_part("step_block")
-    loop = FeedbackLoop(part, world, {**SMALL, "loop.max_iter": 2}, seed=0)
+    loop = FeedbackLoop(part, world, Settings.of({**SMALL, "loop.max_iter": 2}), seed=0)
     loop.run()
     return loop
 
@@ -63,9 +64,10 @@ def test_surface_no_reachable_view_measures_is_its_own_term_out_of_u(step_block_
 def test_a_part_moved_to_the_far_edge_of_the_table_has_more_unreachable_surface():
     near, world = resolve_part("two_tone_plate")
     # 1.15..1.45 m out: beyond the wrist's reach, the top is held only from tilted views
-    far, _ = resolve_part("two_tone_plate", values={"cell.work_point_mm": (1300.0, 0.0),
-                                                    "cell.table_mm": (2600.0, 800.0)})
-    loops = [FeedbackLoop(p, world, {**SMALL, "loop.max_iter": 0}) for p in (near, far)]
+    far, _ = resolve_part("two_tone_plate", chosen=Settings.of({
+        "cell.work_point_mm": (1300.0, 0.0), "cell.table_mm": (2600.0, 800.0)}))
+    loops = [FeedbackLoop(p, world, Settings.of({**SMALL, "loop.max_iter": 0}))
+             for p in (near, far)]
     near_share, far_share = (loop.unreachable_block["share"] for loop in loops)
     assert far_share > max(1.5 * near_share, near_share + 0.01)  # 0.025 and 0.075 at writing
     for loop in loops:
@@ -74,10 +76,10 @@ def test_a_part_moved_to_the_far_edge_of_the_table_has_more_unreachable_surface(
 
 
 def test_a_sensor_only_study_measures_views_out_of_reach_and_says_so():
-    part, world = resolve_part("two_tone_plate", values={"cell.work_point_mm": (850.0, 0.0),
-                                                         "cell.table_mm": (1600.0, 800.0)})
+    part, world = resolve_part("two_tone_plate", chosen=Settings.of({
+        "cell.work_point_mm": (850.0, 0.0), "cell.table_mm": (1600.0, 800.0)}))
     values = {**SMALL, "loop.max_iter": 0, "loop.require_reach": False}
-    loop = FeedbackLoop(part, world, values)
+    loop = FeedbackLoop(part, world, Settings.of(values))
     loop.run()
     assert any(not loop.reach(s.viewpoint).reachable for s in loop.scans)
     assert loop.unreachable_block["share"] == 0.0
@@ -257,7 +259,8 @@ def test_urdf_arms_load_by_name_and_their_ik_round_trips(name):
 
 def test_a_plan_with_a_ur10_reaches_every_view_it_scans():
     part, world = resolve_part("two_tone_plate")
-    loop = FeedbackLoop(part, world, {**SMALL, "loop.max_iter": 1, "robot.model": "ur10"})
+    loop = FeedbackLoop(part, world,
+                        Settings.of({**SMALL, "loop.max_iter": 1, "robot.model": "ur10"}))
     loop.run()
     assert loop.scans and all(loop.reach(s.viewpoint).reachable for s in loop.scans)
     assert all(len(loop.reach(s.viewpoint).joints_deg) == 6 for s in loop.scans)

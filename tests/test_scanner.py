@@ -13,12 +13,13 @@ from core.model.part import load_part
 from core.model.samples import load_sample
 from core.scanner import (BACKGROUND, GLARE, SHADOW, VALID, frame_sums, gaussian_sums,
                           pixel_verdicts, build_world_scene, measure)
-from core.model.sensor import SensorConfig
+from core.model.sensor import SensorConfig, build_sensor
 from core.model.viewpoint import looking_at, sensor_frame
 from core.model.world import WorldSettings, world_from_spec
 
 EXACT = WorldSettings(pose_error_mm=0.0, pose_error_deg=0.0)  # the instrument alone
 TC = TaskConstraints(resolution_px=(640, 512))
+DEVICE = build_sensor(TC)
 LIGHT = {"ka": 0.1, "kd": 0.8, "ks": 0.02, "n": 5.0, "albedo": 0.85}
 
 
@@ -75,7 +76,7 @@ def predicted_sigma(distance, material=LIGHT, tc=TC, sensor=SensorConfig(), shot
 
 def test_flat_plate_at_the_standoff_is_unbiased_with_the_predicted_noise():
     ws = plate_scene()
-    scan = measure(ws, down_at(600.0), TC, rng=0)
+    scan = measure(ws, down_at(600.0), DEVICE, rng=0)
     assert scan.counts()["valid"] > 0.95 * 640 * 512
     assert abs(scan.points[:, 2].mean()) < 0.01  # the plate's top is z = 0
     heights, sigma = central(scan)
@@ -87,7 +88,7 @@ def test_flat_plate_at_the_standoff_is_unbiased_with_the_predicted_noise():
 
 def test_sigma_falls_as_inverse_sqrt_of_shots():
     ws = plate_scene()
-    spread = [central(measure(ws, down_at(600.0, shots=m), TC, rng=m))[0].std()
+    spread = [central(measure(ws, down_at(600.0, shots=m), DEVICE, rng=m))[0].std()
               for m in (1, 4, 16)]
     assert spread[0] / spread[1] == pytest.approx(2.0, rel=0.15)
     assert spread[0] / spread[2] == pytest.approx(4.0, rel=0.15)
@@ -96,11 +97,11 @@ def test_sigma_falls_as_inverse_sqrt_of_shots():
 def test_closer_is_better_and_outside_the_focus_limits_points_are_lost():
     ws = plate_scene()
     near, far = TC.focus_limits_mm  # 517 and 714 mm
-    at_standoff = central(measure(ws, down_at(600.0), TC, rng=1))[0].std()
-    closer = central(measure(ws, down_at(near + 15), TC, rng=2))[0].std()
+    at_standoff = central(measure(ws, down_at(600.0), DEVICE, rng=1))[0].std()
+    closer = central(measure(ws, down_at(near + 15), DEVICE, rng=2))[0].std()
     assert closer < 0.9 * at_standoff
     for distance in (near - 30, far + 40):
-        counts = measure(ws, down_at(distance), TC, rng=3).counts()
+        counts = measure(ws, down_at(distance), DEVICE, rng=3).counts()
         assert counts["out_of_focus"] > 0.9 * (640 * 512 - counts["background"])
 
 
@@ -108,7 +109,7 @@ def test_dark_paint_is_noisier_than_light_paint_at_the_same_pose():
     part, world = load_sample("two_tone_plate")
     ws = build_world_scene(part, world, EXACT)
     top = part.placed().bounds[1, 2]
-    scan = measure(ws, down_at(600.0, (550.0, 0.0, top)), TC, rng=4)
+    scan = measure(ws, down_at(600.0, (550.0, 0.0, top)), DEVICE, rng=4)
     x = scan.points[:, 0] - 550.0
     dark, light = scan.points[x < -20, 2] - top, scan.points[x > 20, 2] - top
     robust = [np.median(np.abs(h - np.median(h))) for h in (dark, light)]  # outliers aside
@@ -121,7 +122,7 @@ def test_unwrapping_fails_into_wrong_fringe_orders_at_low_modulation():
     ws = build_world_scene(part, world, EXACT)
     top = part.placed().bounds[1, 2]
     dim = SensorConfig(exposure=0.6)
-    scan = measure(ws, down_at(600.0, (550.0, 0.0, top)), TC, dim, rng=5)
+    scan = measure(ws, down_at(600.0, (550.0, 0.0, top)), build_sensor(TC, dim), rng=5)
     x = scan.points[:, 0] - 550.0
     # a wrong order moves a point by a whole fringe's depth: millimetres, not tenths
     outlier = np.abs(scan.points[:, 2] - top) > 2.0
@@ -134,7 +135,7 @@ def test_shadows_on_the_step_block_are_where_the_projector_is_occluded():
     bounds = part.placed().bounds
     view = down_at(600.0, (bounds[:, 0].mean(), bounds[:, 1].mean(), bounds[1, 2]))
     tc = TaskConstraints()
-    scan = measure(ws, view, tc, rng=6)
+    scan = measure(ws, view, build_sensor(tc), rng=6)
     # independently: from the projector, is each surface point the first thing hit?
     cam, proj = instrument.camera(tc), instrument.projector(tc, SensorConfig())
     pose = scan.true_pose
@@ -180,7 +181,7 @@ def test_glare_on_the_dome_sits_at_the_mirror_point_and_needs_specular_light():
     top = part.placed().bounds[1]
     tc = TaskConstraints()
     view = down_at(600.0, (550.0, 0.0, top[2]))
-    scan = measure(ws, view, tc, rng=7)
+    scan = measure(ws, view, build_sensor(tc), rng=7)
     glare = np.argwhere(scan.causes == GLARE)
     assert len(glare) > 200
     # the dome: a sphere of radius (120² + 30²)/(2·30) = 255 mm, its top at the part's top
@@ -194,7 +195,8 @@ def test_glare_on_the_dome_sits_at_the_mirror_point_and_needs_specular_light():
     assert np.hypot(col - u[0], row - v[0]) < 10.0  # pixels: 2.5 mm on the dome
     matte = world_from_spec({"materials": [{"material": {
         "ka": 0.1, "kd": 0.15, "ks": 0.0, "n": 300.0, "albedo": 0.9}}]})
-    matte_scan = measure(build_world_scene(part, matte, EXACT), view, tc, rng=7)
+    matte_scan = measure(build_world_scene(part, matte, EXACT), view, build_sensor(tc),
+                         rng=7)
     assert matte_scan.counts()["glare"] == 0
 
 
@@ -215,8 +217,8 @@ def test_the_pillar_proud_left_side_is_measured_within_3_sigma():
     # the pillar lies along the robot's y (part x -> base y); its left end is at base y < 0
     left_end = trimesh.transform_points([[-230.0, 0.0, 0.0]], part.placement)[0]
     top = part.placed().bounds[1, 2]
-    scan = measure(ws, down_at(600.0, (left_end[0], left_end[1], top)), TaskConstraints(),
-                   rng=8)
+    scan = measure(ws, down_at(600.0, (left_end[0], left_end[1], top)),
+                   build_sensor(TaskConstraints()), rng=8)
     local = trimesh.transform_points(scan.points, np.linalg.inv(part.placement))
     truth = world.deviation_at(local)
     height = _height_over_cad(part, scan.points)
@@ -233,7 +235,7 @@ def test_the_sensor_names_the_cause_of_most_lost_pixels():
     ws = build_world_scene(part, world, EXACT)
     bounds = part.placed().bounds
     scan = measure(ws, down_at(600.0, (bounds[:, 0].mean(), 0.0, bounds[1, 2])),
-                   TaskConstraints(), rng=9)
+                   build_sensor(TaskConstraints()), rng=9)
     truth, verdict = scan.true_causes, scan.causes
     lost = (truth != VALID) & (truth != BACKGROUND)
     assert (verdict[lost] != VALID).mean() > 0.9  # lost where the physics loses it
@@ -285,9 +287,9 @@ def test_phase_shifts_decode_exactly_without_noise():
 def test_bad_views_raise_the_clear_error():
     ws = plate_scene()
     with pytest.raises(InputError, match="sees nothing"):
-        measure(ws, looking_at([0, 0, 2600.0], [0, 0, 1], 600.0), TC)  # above it, looking up
+        measure(ws, looking_at([0, 0, 2600.0], [0, 0, 1], 600.0), DEVICE)  # above it, looking up
     with pytest.raises(InputError, match="inside the part"):
-        measure(ws, looking_at([0, 0, -8.0], [0, 0, -1], 1.0), TC)
+        measure(ws, looking_at([0, 0, -8.0], [0, 0, -1], 1.0), DEVICE)
     with pytest.raises(InputError, match="shots"):
         down_at(600.0, shots=-2)
 
@@ -302,7 +304,7 @@ def test_the_same_seed_gives_the_same_scan_on_any_number_of_threads(monkeypatch)
     scans = []
     for threads in (1, 2, 3):
         monkeypatch.setattr(compiled, "THREADS", threads)
-        scans.append(measure(ws, view, TC, rng=12))
+        scans.append(measure(ws, view, DEVICE, rng=12))
     for scan in scans[1:]:
         np.testing.assert_array_equal(scan.causes, scans[0].causes)
         np.testing.assert_array_equal(scan.points, scans[0].points)

@@ -21,6 +21,7 @@ from core.feedback.loop import FeedbackLoop
 from core.feedback.setup_cache import KeptScan
 from core.model.part import load_isolated, load_part
 from core.model.samples import load_sample, placed_in_cell
+from core.settings import Settings
 
 QUICK = {"tc.resolution_px": (320, 256)}
 
@@ -130,15 +131,15 @@ def test_a_child_of_the_server_runs_none_of_the_app():
 @pytest.fixture(scope="module")
 def plate():
     part, world = load_sample("two_tone_plate")
-    return placed_in_cell(part, world, QUICK), world
+    return placed_in_cell(part, world, Settings.of(QUICK)), world
 
 
 def test_a_slim_plan_keeps_a_fifth_of_the_arrays_in_files_and_steps_on_exactly_as_before(plate):
     values = {**QUICK, "loop.q_tol": 1e-6, "loop.max_iter": 2}
-    full = FeedbackLoop(*plate, values, seed=3)
+    full = FeedbackLoop(*plate, Settings.of(values), seed=3)
     full.step()
     full.step()
-    slim = FeedbackLoop(*plate, values, seed=3)
+    slim = FeedbackLoop(*plate, Settings.of(values), seed=3)
     slim.step()
     before = sum(a.nbytes for s in slim.scans for a in vars(s).values()
                  if isinstance(a, np.ndarray))
@@ -163,15 +164,15 @@ def test_a_finished_plan_is_written_once_and_read_back_the_same(plate, tmp_path,
                                                                 monkeypatch):
     values = {**QUICK, "loop.max_iter": 0}
     (tmp_path / "plate-0123456789-0000000000000000.pkl").write_bytes(b"of other code")
-    first = plan_cache.finished(*plate, values, 0, tmp_path)
+    first = plan_cache.finished(*plate, Settings.of(values), 0, tmp_path)
     (path,) = tmp_path.glob("*.pkl")  # written, and the plan of other code deleted
     assert not list(tmp_path.glob(".*"))  # no temporary file is left
     monkeypatch.setattr("core.feedback.loop.FeedbackLoop.run",
                         lambda self: pytest.fail("planned again"))
-    second = plan_cache.finished(*plate, values, 0, tmp_path)
+    second = plan_cache.finished(*plate, Settings.of(values), 0, tmp_path)
     assert [r.q for r in second.records] == [r.q for r in first.records]
     assert second.stop == first.stop and len(second.viewpoints) == len(first.viewpoints)
-    other = plan_cache.plan_name(plate[0], values, 1)
+    other = plan_cache.plan_name(plate[0], Settings.of(values), 1)
     assert other != path.name  # another seed is another plan
     # and another version of a library the plan comes from: the cached file is not read
     versions = plan_cache.library_versions()
@@ -179,11 +180,11 @@ def test_a_finished_plan_is_written_once_and_read_back_the_same(plate, tmp_path,
     monkeypatch.setattr(kept_files, "library_versions", lambda: {**versions, "numba": "0.1"})
     plan_cache.fingerprint.cache_clear()
     try:
-        assert plan_cache.plan_name(plate[0], values, 0) != path.name
+        assert plan_cache.plan_name(plate[0], Settings.of(values), 0) != path.name
     finally:
         monkeypatch.undo()
         plan_cache.fingerprint.cache_clear()
-    assert plan_cache.plan_name(plate[0], values, 0) == path.name
+    assert plan_cache.plan_name(plate[0], Settings.of(values), 0) == path.name
 
 
 def test_the_plan_folder_drops_plans_of_other_code_and_the_least_recently_used(tmp_path):

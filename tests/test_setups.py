@@ -9,6 +9,7 @@ from core.model.samples import load_sample, placed_in_cell
 from core.evaluation.registration import SetupRegistration
 from core.cli.report import setups_report
 from core.feedback.setups import plan_setups, registration_error, second_poses, whole_status
+from core.settings import Settings
 
 VALUES = ["tc.resolution_px=160x128", "loop.max_iter=2", "cell.setups=2", "cell.turntable=true"]
 
@@ -18,8 +19,8 @@ def two_setups():
     """The step block in two setups on the turntable, seed 1, and their report."""
     part, world = load_sample("step_block")
     values = settings.parse_assignments(VALUES)
-    placed = placed_in_cell(part, world, values)
-    loops = plan_setups(placed, world, values, seed=1)
+    placed = placed_in_cell(part, world, Settings.of(values))
+    loops = plan_setups(placed, world, Settings.of(values), seed=1)
     return loops, setups_report(loops, world)
 
 
@@ -117,9 +118,9 @@ def test_auto_adds_a_second_setup_only_past_its_share(monkeypatch):
     part, world = load_sample("two_tone_plate")
     values = settings.parse_assignments(["tc.resolution_px=160x128", "loop.max_iter=0",
                                          "cell.setups=auto"])
-    placed = placed_in_cell(part, world, values)
+    placed = placed_in_cell(part, world, Settings.of(values))
     monkeypatch.setattr(setups, "AUTO_SHARE", 1.0)  # nothing is too much: one setup
-    assert len(plan_setups(placed, world, values)) == 1
+    assert len(plan_setups(placed, world, Settings.of(values))) == 1
 
 
 def _faces_seen(mesh, normals, spacing_mm=2.0):

@@ -15,6 +15,7 @@ from core.errors import InputError
 from core.feedback.loop import FeedbackLoop
 from core.feedback.records import LoopSettings
 from core.model.samples import resolve_part
+from core.settings import Settings
 
 SMALL = settings.parse_assignments(["tc.resolution_px=320x256"])
 
@@ -68,8 +69,8 @@ def test_table1_draws_both_definitions_and_writes_their_columns(table1):
 
 def test_paper_g_k_averages_the_noisier_half_when_holes_and_ia_are_done():
     values = {**SMALL, "loop.v_definition": "paper"}
-    part, world = resolve_part(experiments.PLATE, values=values)
-    loop = FeedbackLoop(part, world, values, seed=0)
+    part, world = resolve_part(experiments.PLATE, chosen=Settings.of(values))
+    loop = FeedbackLoop(part, world, Settings.of(values), seed=0)
     loop.step()
     # as if the holes were filled and every sample met the accuracy target, Q still above
     done = dataclasses.replace(loop.evaluation, holes=[],

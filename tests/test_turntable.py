@@ -15,6 +15,7 @@ from core.robot.program import sensor_at, table_sequence
 from core.cli.report import loop_report
 from core.model.turntable import table_angles, turn_about
 from core.model.viewpoint import looking_at
+from core.settings import Settings
 
 FAST = ["tc.resolution_px=160x128"]
 
@@ -37,7 +38,8 @@ def test_table_angles_start_at_zero_and_go_outwards_within_the_travel():
 
 def test_a_view_of_the_far_side_is_held_after_the_table_turns():
     part = place(tall_box(), CellSettings(turntable=True))
-    loop = FeedbackLoop(part, None, settings.parse_assignments(FAST + ["loop.max_iter=0"]))
+    loop = FeedbackLoop(part, None,
+                        Settings.of(settings.parse_assignments(FAST + ["loop.max_iter=0"])))
     far = looking_at([630.0, 0.0, -400.0], [-1.0, 0.0, 0.0], 300.0, up=[0.0, 0.0, 1.0])
     assert loop.reach(far).reason == "beyond reach"  # at 0°, 930 mm out
     held = loop.reach_test(far)
@@ -56,10 +58,10 @@ def test_a_view_of_the_far_side_is_held_after_the_table_turns():
 def planned():
     """The tall box planned with and without the table (f0 and the measurable surface)."""
     fixed = FeedbackLoop(place(tall_box(), CellSettings()), None,
-                         settings.parse_assignments(FAST + ["loop.max_iter=0"]))
+                         Settings.of(settings.parse_assignments(FAST + ["loop.max_iter=0"])))
     values = settings.parse_assignments(FAST + ["loop.max_iter=2", "cell.turntable=true"])
     part = place(tall_box(), settings.build("cell", values))
-    turning = FeedbackLoop(part, None, values, seed=1)
+    turning = FeedbackLoop(part, None, Settings.of(values), seed=1)
     turning.run()
     return fixed, turning, loop_report(turning, None)
 

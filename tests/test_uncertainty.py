@@ -10,10 +10,9 @@ from core import settings
 from core.evaluation import uncertainty
 from core.evaluation.error_map import error_map, inspect
 from core.evaluation.evaluator import Fused, scan_disagreement, sigma_along_m
-from core.feedback.loop import FeedbackLoop
 from core.evaluation.registration import align_jointly
 from core.model.samples import load_sample
-from tests.plans import planned
+from tests.plans import exact_v0, planned
 
 
 def budget_of(name, seed, extra=()):
@@ -132,11 +131,7 @@ def test_the_sigma_along_ms_normal_is_the_raw_points_error_in_every_band():
     # the step block's raw points without pose error: their true error along M's normal over
     # their σ is about 1 from the quietest to the noisiest 3 %, which the sensor's own
     # normal estimate overstates (about 0.65 there: grazing views)
-    part, world = load_sample("step_block")
-    values = settings.parse_assignments(["tc.resolution_px=320x256", "loop.max_iter=0",
-                                         "world.pose_error_mm=0", "world.pose_error_deg=0"])
-    loop = FeedbackLoop(part, world, values, seed=1)
-    loop.run()
+    part, world, loop = exact_v0("step_block", "320x256", seed=1)
     error, ours, sensors = [], [], []
     for scan in loop.scans:
         emap = error_map(loop.surf.mesh, scan.points, 0.2)

@@ -14,6 +14,7 @@ from core.planning.coverage import resting_faces
 from core.cli.report import loop_report
 from core.model.samples import load_sample
 from tests.plans import planned
+from core.settings import Settings
 
 TINY = settings.parse_assignments(["tc.resolution_px=160x128", "loop.max_iter=0"])
 
@@ -84,7 +85,8 @@ def test_loop_stopped_at_k_max_zero_is_the_hole_area_left(step_block):
 
 def test_before_the_first_scan_all_but_the_table_waits_on_the_loop(step_block):
     part, world = load_sample("step_block")
-    loop = FeedbackLoop(part, world, TINY, seed=1)  # f0 and its measurable surface kept
+    # f0 and its measurable surface kept
+    loop = FeedbackLoop(part, world, Settings.of(TINY), seed=1)
     status = loop.unmeasured
     assert loop.evaluation is None and not (status == 0).any()
     areas = loop.unmeasured_areas_mm2()
@@ -124,7 +126,7 @@ def slotted_blocks():
 
 def test_a_narrow_slots_walls_have_no_view_and_a_sensor_only_study_no_reach():
     values = {**TINY, **settings.parse_assignments(["loop.require_reach=false"])}
-    loop = FeedbackLoop(slotted_blocks(), None, values)
+    loop = FeedbackLoop(slotted_blocks(), None, Settings.of(values))
     loop.run()
     surf, status = loop.surf, loop.unmeasured
     walls = (np.abs(surf.points[:, 0] - 500.0) < 1.6) & (np.abs(surf.normals[:, 0]) > 0.9)

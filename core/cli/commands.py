@@ -17,6 +17,7 @@ from core.cli.report import calibration_block, part_summary
 from core.cli.console import OPEN_LINE, progress_line
 from core.cli.options import (calibrated, check_settings, check_out, parse_view, placement_file,
                               settings_of, writable_folder)
+from core.settings import Settings
 
 
 def plan_command(args) -> None:
@@ -36,12 +37,12 @@ def plan_command(args) -> None:
         values = {**values, **placement_file(args.place)}
     check_settings(values)
     calibration, values = calibrated(args, values)
-    part, world = resolve_part(args.part, args.units, values)
+    part, world = resolve_part(args.part, args.units, Settings.of(values))
     out = Path(args.out or Path("out") / part.name)
     if args.place == "auto":
         chosen = search_placement(part, world, values, out, args.quiet, top=3)
         values = {**values, **chosen.values()}
-        part, world = resolve_part(args.part, args.units, values)
+        part, world = resolve_part(args.part, args.units, Settings.of(values))
     saved = Path(args.save_scans) if args.save_scans else None
     with staged(out, last="report.json") as folder, \
             (staged(saved, last="scans.json") if saved else contextlib.nullcontext()) as scans:
@@ -72,7 +73,8 @@ def loop_command(args) -> None:
         values.update(settings.load_config(args.config))
     values.update(settings.parse_assignments(args.set))
     check_settings(values)
-    part, _ = resolve_part(args.part, args.units, values)  # M alone: the loop reads no truth
+    # M alone: the loop reads no truth
+    part, _ = resolve_part(args.part, args.units, Settings.of(values))
     scan_folder.check_part(header, part)
     read = scan_folder.read_scans(args.scans, header, values, part)
     say = (lambda text: None) if args.quiet else progress_line
@@ -113,7 +115,7 @@ def search_placement(part, world, values: dict, out: Path, quiet: bool, top: int
             sys.stderr.write(f"\r  {done}/{total} placements tried")
             sys.stderr.flush()
 
-    ranked = auto_place(part, values, progress)
+    ranked = auto_place(part, Settings.of(values), progress)
     if not quiet:
         say("")
     paired = ranked[0].second_pose is not None  # cell.setups: with the best second setup
@@ -144,7 +146,7 @@ def place_command(args) -> None:
 
     values = settings_of(args)
     check_settings(values)
-    part, world = resolve_part(args.part, args.units, values)
+    part, world = resolve_part(args.part, args.units, Settings.of(values))
     search_placement(part, world, values, Path(args.out or Path("out") / part.name),
                       args.quiet, args.top)
 
@@ -203,13 +205,14 @@ def calibrate_command(args) -> None:
     from core import settings
     from core.evaluation.calibration import TYPICAL_ERRORS, calibrate
     from core.cli.export import staged
+    from core.model.sensor import build_sensor
 
     values = {**TYPICAL_ERRORS, **settings_of(args)}  # a typical sensor's errors unless set
     tc, sensor = settings.build("tc", values), settings.build("sensor", values)
     world = settings.build("world", values)
     for section in settings.SECTIONS:
         settings.build(section, values)
-    calibration = calibrate(tc, sensor, world, seed=args.seed,
+    calibration = calibrate(build_sensor(tc, sensor), world, seed=args.seed,
                             progress=None if args.quiet else progress_line)
     out = Path(args.out or Path("out") / "calibration")
     with staged(out, last="calib.json") as folder:
@@ -234,7 +237,8 @@ def views_command(args) -> None:
     values = settings_of(args)
     tc, plan = settings.build("tc", values), settings.build("plan", values)
     sensor, material = settings.build("sensor", values), settings.build("material", values)
-    part, _ = resolve_part(args.part, args.units, values)  # the planner gets M, never the world
+    # the planner gets M, never the world
+    part, _ = resolve_part(args.part, args.units, Settings.of(values))
     surf = surface(part, plan.fixture_z(part), plan.coverage_spacing_mm, seed=args.seed)
     start = time.perf_counter()
     require = settings.build("loop", values).require_reach
@@ -262,13 +266,14 @@ def scan_command(args) -> None:
     from core import settings
     from core.cli.export import staged, write_scan
     from core.model.samples import resolve_part
+    from core.model.sensor import build_sensor
     from core.scanner import build_world_scene, measure
     from core.model.viewpoint import Viewpoint, looking_at
 
     calibration, values = calibrated(args, settings_of(args))
     tc, sensor = settings.build("tc", values), settings.build("sensor", values)
     world_settings = settings.build("world", values)
-    part, world = resolve_part(args.part, args.units, values)
+    part, world = resolve_part(args.part, args.units, Settings.of(values))
     if args.view:
         position, direction = parse_view(args.view)
         view = Viewpoint(position, direction, (1.0, 0.0, 0.0) if abs(direction[0]) < 0.9 * (
@@ -283,7 +288,7 @@ def scan_command(args) -> None:
         print(f"scan {part.name}: {w}x{h} px, {args.shots} shot(s), "
               f"view from {np.round(view.position, 1).tolist()} mm ...", file=sys.stderr)
     ws = build_world_scene(part, world, world_settings, settings.build("material", values))
-    scan = measure(ws, view, tc, sensor, rng=args.seed, keep_images=True,
+    scan = measure(ws, view, build_sensor(tc, sensor), rng=args.seed, keep_images=True,
                    calibration=calibration)
     with staged(out, last="scan.json") as folder:
         summary = write_scan(folder, scan, {

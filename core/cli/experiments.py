@@ -27,6 +27,7 @@ import trimesh
 
 from core import settings as registry
 from core.errors import InputError
+from core.settings import Settings
 
 EXPERIMENTS = {"fig9": "Fig 9: deviation against image column, low and high contrast",
                "fig10": "Fig 10: one shot against the mean of M shots, at the standoff and "
@@ -67,7 +68,7 @@ def _plate(values: dict):
     from core.model.samples import resolve_part
     from core.scanner import build_world_scene
 
-    part, world = resolve_part(PLATE, values=values)
+    part, world = resolve_part(PLATE, chosen=Settings.of(values))
     scene = build_world_scene(part, world, registry.build("world", values),
                               registry.build("material", values))
     return part, world, scene
@@ -88,13 +89,14 @@ def _shoot(part, world, scene, target, values, seed, shots=1, standoff_mm=None) 
     """One measurement of the plate straight down at ``target``: its points' image row and
     column and their deviation, and the σ the sensor states for them."""
     from core.evaluation.error_map import error_map, error_vs_truth
+    from core.model.sensor import build_sensor
     from core.scanner import measure
     from core.model.viewpoint import looking_at
 
     tc, sensor = registry.build("tc", values), registry.build("sensor", values)
     view = looking_at(target, [0.0, 0.0, -1.0], standoff_mm or tc.standoff_mm,
                       up=(0.0, 1.0, 0.0), shots=shots)
-    scan = measure(scene, view, tc, sensor, rng=seed)
+    scan = measure(scene, view, build_sensor(tc, sensor), rng=seed)
     emap = error_map(part.placed(), scan.points)
     local = trimesh.transform_points(emap.foot, np.linalg.inv(part.placement))
     width = tc.resolution_px[0]
@@ -174,7 +176,7 @@ def table1(values: dict, seed: int = 0, progress=None) -> Experiment:
     from core.feedback.loop import FeedbackLoop
     from core.model.samples import resolve_part
 
-    part, world = resolve_part(PLATE, values=values)
+    part, world = resolve_part(PLATE, chosen=Settings.of(values))
     paper = np.array(PAPER_TABLE1, float)
     table = {"paper_k": paper[:, 0], "paper_sigma_mm": paper[:, 1], "paper_time_s": paper[:, 2],
              "paper_points": paper[:, 3], "paper_Q": paper[:, 4]}
@@ -183,8 +185,9 @@ def table1(values: dict, seed: int = 0, progress=None) -> Experiment:
             "truth_rms_mm": "truth_rms_mm", "time_s": "time_s", "points": "points", "Q": "q",
             "u": "u", "v_mm": "v_mm", "viewpoints": "viewpoints"}
     for definition, (suffix, name) in RUNS.items():  # two loops, one after the other
-        loop = FeedbackLoop(part, world, {**values, "loop.max_iter": 9,
-                                          "loop.v_definition": definition}, seed=seed)
+        loop = FeedbackLoop(part, world, Settings.of({**values, "loop.max_iter": 9,
+                                                      "loop.v_definition": definition}),
+                            seed=seed)
         start = time.perf_counter()
         while loop.stop is None:
             record = loop.step()

@@ -15,6 +15,7 @@ import numpy as np
 
 from core import settings
 from core.errors import InputError
+from core.settings import Settings
 
 
 def plan_report(part, world, values: dict | None = None, seed: int = 0, out=None,
@@ -63,10 +64,10 @@ def plan_report(part, world, values: dict | None = None, seed: int = 0, out=None
 
         say(f"plan {part.name} in setups (cell.setups = "
             f"{settings.build('cell', values).setups}) ...")
-        loops = plan_setups(part, world, values, seed, calibration, say)
+        loops = plan_setups(part, world, Settings.of(values), seed, calibration, say)
         return setups_report(loops, world, out, say)
     say(f"plan {part.name}: f0 and the measurable surface ...")
-    loop = FeedbackLoop(part, world, values, seed=seed, calibration=calibration)
+    loop = FeedbackLoop(part, world, Settings.of(values), seed=seed, calibration=calibration)
     say(f"  V0: {len(loop.viewpoints)} viewpoints; measurable {loop.measurable_coverage:.3f}")
     writer = None if scans_writer is None else scans_writer(loop)
     loop.run(lambda r: say(
@@ -100,7 +101,7 @@ def loop_report(loop, world, out=None, progress=None, map_settings=None,
         out = Path(out)
         out.mkdir(parents=True, exist_ok=True)
     say("  Δ: registering Pc onto M and mapping its deviation ...")
-    error_block = error_map_block(loop, world, map_settings or settings.build("map", values), out,
+    error_block = error_map_block(loop, world, map_settings or loop.chosen.map, out,
                                   measured)
     reaches = [loop.reach(v) for v in loop.viewpoints]
     records = iteration_rows(loop)
@@ -247,7 +248,7 @@ def loop_limits(loop):
     from core.robot.cycle_time import motion_limits
     from core.robot import arm
 
-    return motion_limits(loop.robot, settings.build("cell", loop.values),
+    return motion_limits(loop.robot, loop.chosen.cell,
                          arm(loop.robot).model.velocityLimit)
 
 
@@ -310,7 +311,7 @@ def setups_report(loops, world, out=None, progress=None) -> dict:
             write_json(Path(out) / "report.json", report)
         return report
     out = None if out is None else Path(out)
-    map_settings = settings.build("map", loops[0].values)
+    map_settings = loops[0].chosen.map
     reports, maps = [], []
     for loop in loops:
         say(f"  setup {loop.setup}:")

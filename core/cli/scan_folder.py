@@ -50,6 +50,7 @@ from core.cli.export import viewpoint_from_record, viewpoint_record, write_json,
 from core.scanner import CAUSE_NAMES, Scan
 from core.model.turntable import Turntable
 from core.model.viewpoint import sensor_frame
+from core.settings import Settings
 
 FORMAT, VERSION = "core.scans", 1
 FRAME = ("robot base frame (mm): with a turntable, the base frame as the table stood for the "
@@ -469,7 +470,7 @@ def replay(part, read: ScanFolder, seed: int = 0):
 
     if registry.build("cell", read.values).setups != "1":
         raise InputError("the loop reads the scans of one setup; run it with cell.setups = 1")
-    loop = FeedbackLoop(part, None, read.values, seed=seed)
+    loop = FeedbackLoop(part, None, Settings.of(read.values), seed=seed)
     for k, scans in enumerate(read.rounds):
         if loop.stop is not None:
             stop = loop.stop

@@ -30,6 +30,7 @@ from pathlib import Path
 
 from core import jsontext, settings
 from core.errors import InputError
+from core.settings import Settings
 
 # the result columns of a row, after the point's part, grid values and seed
 RESULT_COLUMNS = ("status", "viewpoints", "reachable_fraction", "iterations", "stop", "Q", "u",
@@ -130,7 +131,8 @@ def sweep_points(parts: typing.Sequence[str], grid: dict[str, list], values: dic
                          "--config or --resolution); drop one")
     specs = []
     for spec in parts:
-        resolve_part(spec, units, values)  # a bad part is refused here, not on a worker
+        # a bad part is refused here, not on a worker
+        resolve_part(spec, units, Settings.of(values))
         path = Path(spec)
         specs.append(str(path.resolve()) if path.suffix or path.exists() else spec)
     points = []
@@ -159,7 +161,7 @@ def run_point(point: SweepPoint) -> dict:
 
     start = time.perf_counter()
     try:
-        part, world = resolve_part(point.part, point.units, point.values)
+        part, world = resolve_part(point.part, point.units, Settings.of(point.values))
         report = plan_report(part, world, point.values, seed=point.seed)
     except Exception as exc:  # noqa: BLE001 - a failed point is recorded, the sweep goes on
         message = str(exc) if isinstance(exc, InputError) else f"{type(exc).__name__}: {exc}"

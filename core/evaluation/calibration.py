@@ -36,7 +36,7 @@ from core.model import sensor as instrument
 from core import settings as registry
 from core.model.constraints import TaskConstraints
 from core.errors import InputError
-from core.model.sensor import SensorConfig
+from core.model.sensor import Sensor, build_sensor
 from core.model.viewpoint import looking_at
 from core.model.world import WorldSettings, world_from_spec
 
@@ -106,9 +106,9 @@ class Calibration:
         cam = instrument.Pinhole(1.0, 1.0, 0.0, 0.0, int(w), int(h), np.eye(3), np.zeros(3))
         return instrument.lens_rays(cam, self.distortion, self.camera_matrix).astype(np.float32)
 
-    def check(self, tc: TaskConstraints, sensor: SensorConfig) -> None:
+    def check(self, device: Sensor) -> None:
         """Raise :class:`InputError` unless the tables fit this camera and projector."""
-        now = _made_for(tc, sensor)
+        now = _made_for(device)
         wrong = [k for k in MADE_FOR if tuple(np.ravel(now[k])) != tuple(
             np.ravel(self.made_for[k]))]
         if wrong:
@@ -150,8 +150,8 @@ def _listed(value):
     return list(value) if isinstance(value, tuple) else value
 
 
-def _made_for(tc: TaskConstraints, sensor: SensorConfig) -> dict:
-    values = {**registry.as_dict(tc), **registry.as_dict(sensor)}
+def _made_for(device: Sensor) -> dict:
+    values = {**registry.as_dict(device.tc), **registry.as_dict(device.config)}
     return {k: values[k] for k in MADE_FOR}
 
 
@@ -241,8 +241,8 @@ def board_poses(tc: TaskConstraints, count: int = 15, seed: int = 0) -> list:
     return views
 
 
-def calibrate_camera(tc: TaskConstraints, sensor: SensorConfig, world: WorldSettings,
-                     poses: int = 15, seed: int = 0) -> dict:
+def calibrate_camera(device: Sensor, world: WorldSettings, poses: int = 15,
+                     seed: int = 0) -> dict:
     """Step 1: K and distortion from the instrument's own images of a checkerboard.
 
     The instrument's white frame of each pose (:func:`core.scanner.white_frame`, rendered
@@ -261,13 +261,15 @@ def calibrate_camera(tc: TaskConstraints, sensor: SensorConfig, world: WorldSett
     ws = build_world_scene(part, board, _rig(world))
     inner = BOARD["inner"]
     criteria = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_MAX_ITER, 100, 1e-4)
+    tc = device.tc
     w, h = tc.resolution_px
     # each camera pixel integrates light over its area: rendered at SUPERSAMPLE² rays a
     # pixel and averaged, so that the squares' edges fall between pixels as on a real sensor
-    fine = dataclasses.replace(tc, resolution_px=(SUPERSAMPLE * w, SUPERSAMPLE * h))
+    fine = build_sensor(dataclasses.replace(tc, resolution_px=(SUPERSAMPLE * w, SUPERSAMPLE * h)),
+                        device.config)
     image_points, object_points = [], []
     for k, view in enumerate(board_poses(tc, poses, seed)):
-        image = white_frame(ws, view, fine, sensor, rng=seed * 1000 + k)
+        image = white_frame(ws, view, fine, rng=seed * 1000 + k)
         image = cv2.resize(image, (w, h), interpolation=cv2.INTER_AREA)
         found, corners = cv2.findChessboardCorners(
             image, inner, flags=cv2.CALIB_CB_ADAPTIVE_THRESH | cv2.CALIB_CB_NORMALIZE_IMAGE)
@@ -280,15 +282,15 @@ def calibrate_camera(tc: TaskConstraints, sensor: SensorConfig, world: WorldSett
         raise InputError(f"the checkerboard was found in only {len(image_points)} of {poses} "
                          "poses; check tc.fov_mm and tc.standoff_mm")
     rms, matrix, distortion, _, _, _, _, per_view = cv2.calibrateCameraExtended(
-        object_points, image_points, (w, h), instrument.opencv_matrix(instrument.camera(tc)),
+        object_points, image_points, (w, h), instrument.opencv_matrix(device.camera),
         np.zeros(5), flags=cv2.CALIB_USE_INTRINSIC_GUESS | cv2.CALIB_FIX_K3)
     per_view = np.ravel(per_view).tolist()
     return {"matrix": matrix, "distortion": np.ravel(distortion)[:5], "reprojection_px": rms,
             "views": len(image_points), "per_view_px": per_view}
 
 
-def reference_planes(tc: TaskConstraints, sensor: SensorConfig, world: WorldSettings,
-                     heights: int = 7, shots: int = 4, seed: int = 0):
+def reference_planes(device: Sensor, world: WorldSettings, heights: int = 7, shots: int = 4,
+                     seed: int = 0):
     """The reference plane at ``heights`` known depths across D1-D2, face on to the camera.
 
     Returns
@@ -302,13 +304,13 @@ def reference_planes(tc: TaskConstraints, sensor: SensorConfig, world: WorldSett
 
     part, world_ = _plate()
     ws = build_world_scene(part, world_, _rig(world))
-    near, far = tc.focus_limits_mm
+    near, far = device.tc.focus_limits_mm
     margin = 0.03 * (far - near)
     depths = np.linspace(near + margin, far - margin, heights)
-    w, h = tc.resolution_px
+    w, h = device.tc.resolution_px
     columns = np.full((heights, w * h), np.nan)
     for j, depth in enumerate(depths):
-        scan = measure(ws, looking_at([0, 0, 0], [0, 0, -1], depth, shots=shots), tc, sensor,
+        scan = measure(ws, looking_at([0, 0, 0], [0, 0, -1], depth, shots=shots), device,
                        rng=seed * 1000 + 500 + j)
         columns[j, scan.pixels] = scan.column_px
     return depths, columns
@@ -355,8 +357,7 @@ def smooth_residual(values, shape, degree: int = 5, stride: int = 3) -> np.ndarr
     return values - smooth.ravel()
 
 
-def phase_lut(columns, tc: TaskConstraints, sensor: SensorConfig, size: int = LUT_SIZE,
-              lut=None) -> np.ndarray:
+def phase_lut(columns, device: Sensor, size: int = LUT_SIZE, lut=None) -> np.ndarray:
     """Step 2: the phase-error look-up table from the reference planes' decoded columns.
 
     On a plane the column map is smooth (a degree-5 polynomial of the pixel holds the
@@ -374,8 +375,8 @@ def phase_lut(columns, tc: TaskConstraints, sensor: SensorConfig, size: int = LU
     (size,) float
         Phase error (rad) at wrapped phase 2πk/size, mean zero.
     """
-    w, h = tc.resolution_px
-    to_phase = 2 * np.pi * sensor.fringe_counts[-1] / sensor.projector_px[0]
+    w, h = device.tc.resolution_px
+    to_phase = device.radians_per_column
     wrapped, error = [], []
     for plane in columns:
         known = np.isfinite(plane)
@@ -450,7 +451,7 @@ def flatness(scan, tc: TaskConstraints, block: int = BLOCK_PX) -> tuple[float, n
     return float(np.nanmax(blocks) - np.nanmin(blocks)), blocks.astype(np.float32)
 
 
-def ripple(scan, tc: TaskConstraints, sensor: SensorConfig, harmonics: int = 12) -> dict:
+def ripple(scan, device: Sensor, harmonics: int = 12) -> dict:
     """The phase ripple of a flat plate's scan: the spectrum of its decoded phase's residual
     (minus a smooth fit over the image) against the wrapped phase of the finest fringe.
 
@@ -465,17 +466,17 @@ def ripple(scan, tc: TaskConstraints, sensor: SensorConfig, harmonics: int = 12)
         ``harmonic`` (1 .. harmonics,), ``amplitude_rad`` (same) and ``peak_rad``, the
         amplitude at k = N (``sensor.phase_steps``).
     """
-    w, h = tc.resolution_px
+    w, h = device.tc.resolution_px
     column = np.full(h * w, np.nan)
     column[scan.pixels] = scan.column_px
-    to_phase = 2 * np.pi * sensor.fringe_counts[-1] / sensor.projector_px[0]
+    to_phase = device.radians_per_column
     residual = smooth_residual(column, (h, w)) * to_phase
     known = np.isfinite(residual)
     phase, residual = np.mod(column[known] * to_phase, 2 * np.pi), residual[known]
     k = np.arange(1, harmonics + 1)
     amplitude = np.array([2 * abs(np.mean(residual * np.exp(-1j * n * phase))) for n in k])
     return {"harmonic": k, "amplitude_rad": amplitude,
-            "peak_rad": float(amplitude[sensor.phase_steps - 1])}
+            "peak_rad": float(amplitude[device.config.phase_steps - 1])}
 
 
 def judging_view(tc: TaskConstraints):
@@ -484,15 +485,16 @@ def judging_view(tc: TaskConstraints):
     return looking_at([0, 0, 0], [0, np.sin(tilt), -np.cos(tilt)], tc.standoff_mm + 9.0)
 
 
-def calibrate(tc: TaskConstraints | None = None, sensor: SensorConfig | None = None,
-              world: WorldSettings | None = None, *, seed: int = 0, poses: int = 15,
-              heights: int = 7, progress=None) -> Calibration:
-    """Calibrate the instrument of ``world`` for this TC and sensor: steps 1-3 and the test.
+def calibrate(device: Sensor | None = None, world: WorldSettings | None = None, *,
+              seed: int = 0, poses: int = 15, heights: int = 7,
+              progress=None) -> Calibration:
+    """Calibrate the instrument of ``world`` for this sensor: steps 1-3 and the test.
 
     Parameters
     ----------
-    tc, sensor : TaskConstraints, SensorConfig, optional
-        The camera and projector (defaults).
+    device : Sensor, optional
+        The camera and projector (:func:`~core.model.sensor.build_sensor`; default: TC's
+        and ``sensor.*``'s defaults).
     world : WorldSettings, optional
         The instrument's true errors (default: :data:`TYPICAL_ERRORS`).
     seed : int
@@ -511,13 +513,14 @@ def calibrate(tc: TaskConstraints | None = None, sensor: SensorConfig | None = N
     """
     from core.scanner import build_world_scene, measure
 
-    tc, sensor = tc or TaskConstraints(), sensor or SensorConfig()
+    device = device or build_sensor(TaskConstraints())
+    tc = device.tc
     world = world or registry.build("world", TYPICAL_ERRORS)
     say = progress or (lambda text: None)
     times = {}
     start = time.perf_counter()
     say(f"calibrate: camera from {poses} checkerboard poses ...")
-    camera = calibrate_camera(tc, sensor, world, poses, seed)
+    camera = calibrate_camera(device, world, poses, seed)
     times["camera_s"] = time.perf_counter() - start
     say(f"  K fx={camera['matrix'][0, 0]:.2f} fy={camera['matrix'][1, 1]:.2f} px, distortion "
         f"{np.round(camera['distortion'][:4], 5).tolist()}, reprojection "
@@ -525,19 +528,19 @@ def calibrate(tc: TaskConstraints | None = None, sensor: SensorConfig | None = N
 
     mark = time.perf_counter()
     say(f"  reference plane at {heights} depths ...")
-    depths, columns = reference_planes(tc, sensor, world, heights, seed=seed)
-    to_phase = 2 * np.pi * sensor.fringe_counts[-1] / sensor.projector_px[0]
-    lut = phase_lut(columns, tc, sensor)
+    depths, columns = reference_planes(device, world, heights, seed=seed)
+    to_phase = device.radians_per_column
+    lut = phase_lut(columns, device)
     # the table, subtracted, leaves the polynomial fit a cleaner map: estimate it once more
     corrected = columns - _lut_at(lut, columns * to_phase) / to_phase
-    lut = lut + phase_lut(corrected, tc, sensor)
+    lut = lut + phase_lut(corrected, device)
     corrected = columns - _lut_at(lut, columns * to_phase) / to_phase
     coefficients, residual = fit_pixels(depths, corrected)
     times["pixels_s"] = time.perf_counter() - mark
     w, h = tc.resolution_px
 
     calibration = Calibration(
-        "computed", _made_for(tc, sensor),
+        "computed", _made_for(device),
         {k: getattr(world, k.split(".")[1]) for k in INSTRUMENT},
         np.asarray(camera["matrix"], float), np.asarray(camera["distortion"], float), lut,
         coefficients, residual.reshape(h, w).astype(np.float32), {}, {})
@@ -546,14 +549,14 @@ def calibrate(tc: TaskConstraints | None = None, sensor: SensorConfig | None = N
     part, plate = _plate()
     ws = build_world_scene(part, plate, _rig(world))
     view = judging_view(tc)
-    before = measure(ws, view, tc, sensor, rng=seed * 1000 + 900)
-    after = measure(ws, view, tc, sensor, rng=seed * 1000 + 900, calibration=calibration)
+    before = measure(ws, view, device, rng=seed * 1000 + 900)
+    after = measure(ws, view, device, rng=seed * 1000 + 900, calibration=calibration)
     flat_before, map_before = flatness(before, tc)
     flat_after, map_after = flatness(after, tc)
     times["judge_s"] = time.perf_counter() - mark
     times["total_s"] = time.perf_counter() - start
-    ripples = [ripple(scan, tc, sensor) for scan in (before, after)]
-    true_matrix = instrument.opencv_matrix(instrument.camera(tc))
+    ripples = [ripple(scan, device) for scan in (before, after)]
+    true_matrix = instrument.opencv_matrix(device.camera)
     summary = {
         "reprojection_px": round(float(camera["reprojection_px"]), 5),
         "flatness_before_mm": round(flat_before, 5),

@@ -25,12 +25,11 @@ import scipy.spatial
 import trimesh
 
 from core.model import sensor as instrument
-from core.model.constraints import TaskConstraints
 from core.planning.coverage import Surface, sample_graph, unoccluded
 from core.evaluation.registration import align_heights, align_jointly, height_jacobian
 from core.scanner import (BACKGROUND, GLARE, GRAZING, LOW_CONTRAST, OUT_OF_FOCUS, SHADOW,
                           VALID, Scan)
-from core.model.sensor import SensorConfig
+from core.model.sensor import Sensor
 from core.model.viewpoint import sensor_frame
 
 DEFECTS = ("shadow", "reflection", "inaccuracy", "uncovered")
@@ -478,8 +477,8 @@ def measured_spread(surf: Surface, sums) -> float:
     return float(np.sqrt(max(residual.sum(), 0.0) / (count[use] - 1).sum()))
 
 
-def hole_causes(surf: Surface, samples: np.ndarray, scans: list[Scan], tc: TaskConstraints,
-                sensor: SensorConfig) -> np.ndarray:
+def hole_causes(surf: Surface, samples: np.ndarray, scans: list[Scan],
+                device: Sensor) -> np.ndarray:
     """(m,) int: per hole sample, the sensor's most frequent verdict among scans that looked.
 
     A scan looked at a sample when the sample falls in its image and no part of M stands
@@ -488,7 +487,7 @@ def hole_causes(surf: Surface, samples: np.ndarray, scans: list[Scan], tc: TaskC
     alone) has no verdict: a hole only such scans looked at is "uncovered".
     """
     votes = np.zeros((len(samples), 7), int)
-    cam = instrument.camera(tc)
+    cam = device.camera
     for scan in scans:  # one vectorised projection per scan
         if scan.causes is None:
             continue
@@ -507,8 +506,8 @@ def hole_causes(surf: Surface, samples: np.ndarray, scans: list[Scan], tc: TaskC
     return np.where(votes.sum(axis=1) > 0, np.argmax(votes, axis=1), -1)
 
 
-def evaluate(surf: Surface, measurable: np.ndarray, scans: list[Scan], tc: TaskConstraints,
-             sensor: SensorConfig, previous: Evaluation | None = None, *, w: float = 1.0,
+def evaluate(surf: Surface, measurable: np.ndarray, scans: list[Scan], device: Sensor,
+             previous: Evaluation | None = None, *, w: float = 1.0,
              sigma_target_mm: float = 0.1, radius_mm: float | None = None,
              graph: scipy.sparse.csr_matrix | None = None, cache: dict | None = None,
              frame_sigma_mm: float = 0.0, v_definition: str = "noise_aware") -> Evaluation:
@@ -522,8 +521,8 @@ def evaluate(surf: Surface, measurable: np.ndarray, scans: list[Scan], tc: TaskC
         Samples some admissible viewpoint could measure (the planner's prediction).
     scans : list of Scan
         Γ's output for every viewpoint of V so far; points in the base frame (nominal poses).
-    tc : TaskConstraints
-    sensor : SensorConfig
+    device : Sensor
+        The instrument the scans were made with (its camera, for the holes' causes).
     previous : Evaluation, optional
         Λ of iteration k − 1, for v_k.
     w : float
@@ -569,7 +568,7 @@ def evaluate(surf: Surface, measurable: np.ndarray, scans: list[Scan], tc: TaskC
     if len(index):
         sub = graph[index][:, index]
         count, label = scipy.sparse.csgraph.connected_components(sub, directed=False)
-        causes = hole_causes(surf, index, scans, tc, sensor)
+        causes = hole_causes(surf, index, scans, device)
         near_covered = np.asarray(graph[index][:, np.flatnonzero(covered)].sum(axis=1)).ravel() > 0
         area = np.bincount(label, surf.weight[index], minlength=count)
         votes = np.zeros((count, 7), int)

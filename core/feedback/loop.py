@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 import trimesh
 
-from core import settings as registry
+from core.settings import Settings
 from core.evaluation.error_map import fused_rms_vs_truth
 from core.errors import InputError
 from core.evaluation.evaluator import align, evaluate, joint_alignment, sigma_along_m
@@ -63,8 +63,8 @@ class FeedbackLoop:
         M, placed in the cell.
     world : World or None
         The simulated truth Γ measures (None: the CAD surface with the nominal material).
-    values : dict
-        Settings by dotted name (defaults for the rest).
+    settings : core.settings.Settings, optional
+        Every section's settings (:meth:`~core.settings.Settings.of`; default: the defaults).
     seed : int
         Seed of the world's noise and pose error: the same seed gives the same run.
     calibration : core.evaluation.calibration.Calibration, optional
@@ -96,23 +96,23 @@ class FeedbackLoop:
         took when computed.
     """
 
-    def __init__(self, part, world=None, values: dict | None = None, seed: int = 0,
+    def __init__(self, part, world=None, settings: Settings | None = None, seed: int = 0, *,
                  calibration=None, setup: int = 1, true_placement=None,
                  setup_tolerance_mm: float | None = None, setup_reference=None):
-        values = values or {}
+        settings = settings or Settings.of()
         self.calibration = calibration
-        self.values = dict(values)  # the settings this plan was made with
+        self.chosen = settings  # the settings this plan was made with
+        self.values = dict(settings.given)  # ... as they were given, by dotted name
         self.seed = seed
         self.setup, self.setup_tolerance_mm = setup, setup_tolerance_mm
         self._setup_reference = setup_reference
         self.setup_registration = None  # where a placed setup's part stands (after k = 0)
         self._true_placement = true_placement
-        tc, sensor, material = (registry.build(name, values)
-                                for name in ("tc", "sensor", "material"))
-        self.plan = registry.build("plan", values)
-        self.settings = registry.build("loop", values)
-        world_settings = registry.build("world", values)
-        self.robot = registry.build("robot", values)
+        tc, sensor, material = settings.tc, settings.sensor, settings.material
+        self.plan = settings.plan
+        self.settings = settings.loop
+        world_settings = settings.world
+        self.robot = settings.robot
         self.part = part
         start = time.perf_counter()
         # the world, for Γ only; everything else below is the planner's own knowledge
@@ -204,7 +204,7 @@ class FeedbackLoop:
         self.__dict__.update(state)
         self.surf = dataclasses.replace(self.surf, scene=ray_scene(self.surf.mesh))
         self._world = build_world_scene(self._as_built_at(self.part), self._truth,
-                                        registry.build("world", self.values), self.material)
+                                        self.chosen.world, self.material)
         self._fused = {id(scan): (scan, share) for scan, share in self._fused.values()}
 
     def _as_built_at(self, part):
@@ -274,7 +274,7 @@ class FeedbackLoop:
         viewpoints, _ = initial_viewpoints(self.surf, self.ctx, self.plan)
         if not viewpoints:
             reaches = f" that the {self.robot.title} reaches" if self.require_reach else ""
-            others = arms_that_reach(self.surf, self.values, self.reach_test.table_z,
+            others = arms_that_reach(self.surf, self.chosen, self.reach_test.table_z,
                                      self.turntable, self.robot.model) \
                 if self.require_reach else []
             raise InputError(
@@ -463,7 +463,7 @@ class FeedbackLoop:
     def measure(self, views: list) -> list:
         """Γ (Eqn 2.12) for ``views``: one simulated scan each, from the loop's noise stream
         (the same seed gives the same scans)."""
-        return [measure(self._world, view, self.tc, self.sensor, rng=rng,
+        return [measure(self._world, view, self.ctx.device, rng=rng,
                         calibration=self.calibration)
                 for view, rng in zip(views, self._rng.spawn(len(views)))]
 
@@ -511,7 +511,7 @@ class FeedbackLoop:
                                   self._fused, prior_mm=prior_mm, prior_deg=prior_deg)
             self.alignments.append(fit)
             self.scans.append(scan)
-        self.evaluation = evaluate(self.surf, self.measurable, self.scans, self.tc, self.sensor,
+        self.evaluation = evaluate(self.surf, self.measurable, self.scans, self.ctx.device,
                                    self.evaluation, w=loop.w,
                                    sigma_target_mm=loop.sigma_target_mm, graph=self._graph,
                                    cache=self._fused, frame_sigma_mm=self.pose_sigma_mm,

@@ -21,7 +21,7 @@ import numpy as np
 import scipy.spatial
 import trimesh
 
-from core import settings
+from core.settings import Settings
 from core.model.cell import stable_poses
 from core.evaluation.error_map import ErrorMap
 from core.errors import InputError
@@ -103,13 +103,14 @@ def wants_second(first, mode: str) -> bool:
     return mode == "2" or mode == "auto" and unmeasured_share(first) > AUTO_SHARE
 
 
-def second_setup(first, part, world, values: dict, seed: int = 0, calibration=None):
+def second_setup(first, part, world, chosen: Settings, seed: int = 0, calibration=None):
     """The second setup's loop, not yet run: the part (``part``, as placed for ``first``)
     turned onto the resting pose that exposes most of what ``first`` (run) left unmeasured
     (:func:`second_poses`, the best that fits the cell), re-placed by the operator off its
     plan by the world's setup error, to be registered onto ``first``'s fused surface and M
-    from its first scans. None when no other resting pose exposes any of it."""
-    cell = settings.build("cell", values)
+    from its first scans, under the ``chosen`` settings. None when no other resting pose
+    exposes any of it."""
+    cell = chosen.cell
     points, normals = part_frame(first)
     ranked = second_poses(stable_poses(part.mesh), part.cell["pose"], points, normals,
                           first.surf.weight, first.unmeasured != 0)
@@ -118,20 +119,20 @@ def second_setup(first, part, world, values: dict, seed: int = 0, calibration=No
     placed, refusals = None, []
     for pose in ranked:  # the best pose that fits the cell
         try:
-            placed = placed_in_cell(_unplaced(part), world, {**values, "cell.pose": pose})
+            placed = placed_in_cell(_unplaced(part), world, chosen.but({"cell.pose": pose}))
             break
         except InputError as exc:
             refusals.append(f"pose {pose}: {exc}")
     if placed is None:
         raise InputError(f"no resting pose for a second setup of {part.name} fits the cell "
                          f"({refusals[0]})")
-    error = replacement_error(settings.build("world", values),
+    error = replacement_error(chosen.world,
                               np.random.default_rng([seed, 2, 0]),
                               placed.placed().bounds.mean(axis=0))
     # setup 1's fused surface, where setup 2's plan expects it: the registration's target
     reference = trimesh.transform_points(first.cloud_at(len(first.records)), placed.placement
                                          @ np.linalg.inv(first.part.placement))
-    second = FeedbackLoop(placed, world, values, seed=seed, calibration=calibration, setup=2,
+    second = FeedbackLoop(placed, world, chosen, seed=seed, calibration=calibration, setup=2,
                           true_placement=error @ placed.placement,
                           setup_tolerance_mm=cell.setup_tolerance_mm,
                           setup_reference=reference)
@@ -139,8 +140,10 @@ def second_setup(first, part, world, values: dict, seed: int = 0, calibration=No
     return second
 
 
-def plan_setups(part, world, values: dict, seed: int = 0, calibration=None, say=None) -> list:
-    """The part's setups planned, each to its switch K: the first at its placement; with
+def plan_setups(part, world, chosen: Settings, seed: int = 0, calibration=None,
+                say=None) -> list:
+    """The part's setups planned under the ``chosen`` settings, each to its switch K: the
+    first at its placement; with
     ``cell.setups`` 2 (or auto, when the first leaves over AUTO_SHARE of the surface
     unmeasured) a second (:func:`second_setup`).
 
@@ -155,15 +158,15 @@ def plan_setups(part, world, values: dict, seed: int = 0, calibration=None, say=
         cell.setups = 2 asks for a second setup that no other resting pose can give.
     """
     say = say or (lambda text: None)
-    mode = settings.build("cell", values).setups
-    first = FeedbackLoop(part, world, values, seed=seed, calibration=calibration)
+    mode = chosen.cell.setups
+    first = FeedbackLoop(part, world, chosen, seed=seed, calibration=calibration)
     say(f"  setup 1: V0 {len(first.viewpoints)} viewpoints; measurable "
         f"{first.measurable_coverage:.3f}")
     first.run(lambda r: say(f"  setup 1, k={r.k}: {r.viewpoints} in V, coverage "
                             f"{r.coverage:.3f}, Q={r.q:.4f}"))
     if not wants_second(first, mode):
         return [first]
-    second = second_setup(first, part, world, values, seed, calibration)
+    second = second_setup(first, part, world, chosen, seed, calibration)
     if second is None:
         if mode == "auto":
             return [first]

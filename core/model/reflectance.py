@@ -26,6 +26,12 @@ class PhongMaterial:
     n: float = setting(10.0, "", "n: Phong shininess exponent (1 rough ... 1000 mirror-like)")
     albedo: float = setting(0.8, "", "albedo: paint lightness scaling ambient and diffuse, 0-1")
 
+    @property
+    def coefficients(self) -> tuple[float, float, float, float, float]:
+        """(ka, kd, ks, n, albedo): the material as the compiled formulas take it."""
+        return (float(self.ka), float(self.kd), float(self.ks), float(self.n),
+                float(self.albedo))
+
     def __post_init__(self):
         for name in ("ka", "kd", "ks", "albedo"):
             value = getattr(self, name)
@@ -43,7 +49,7 @@ def reflect(directions, normals):
     return 2.0 * dot[:, None] * normals - directions
 
 
-def phong(normals, to_light, to_viewer, distance_mm, ka, kd, ks, n, albedo=1.0,
+def phong(normals, to_light, to_viewer, distance_mm, material: PhongMaterial, *,
           ambient=1.0, diffuse=1.0, specular=1.0, reference_mm=1.0):
     """Reflected intensity I_r of Eqn 2.11 at n surface points, one light and one viewer.
 
@@ -58,8 +64,7 @@ def phong(normals, to_light, to_viewer, distance_mm, ka, kd, ks, n, albedo=1.0,
         Unit surface normal N, unit vector to the light L and unit vector to the viewer V.
     distance_mm : (n,) float
         Distance d from the light to each point (mm).
-    ka, kd, ks, n, albedo : float or (n,) float
-        Material per point (see :class:`PhongMaterial`).
+    material : PhongMaterial
     ambient, diffuse, specular : float
         Ia, Id, Is: ambient light and the source's diffuse and specular intensity.
     reference_mm : float
@@ -73,22 +78,26 @@ def phong(normals, to_light, to_viewer, distance_mm, ka, kd, ks, n, albedo=1.0,
     Examples
     --------
     >>> up = np.array([[0.0, 0.0, 1.0]])
-    >>> float(phong(up, up, up, np.array([2.0]), 0.0, 0.5, 0.0, 1.0)[0])  # (1/2)² · 0.5
+    >>> matte = PhongMaterial(ka=0.0, kd=0.5, ks=0.0, n=1.0, albedo=1.0)
+    >>> float(phong(up, up, up, np.array([2.0]), matte)[0])  # (1/2)² · 0.5
     0.125
     """
     return _phong(np.einsum("ij,ij->i", normals, to_light),
                   np.einsum("ij,ij->i", normals, to_viewer),
-                  np.einsum("ij,ij->i", to_light, to_viewer), distance_mm, ka, kd, ks, n, albedo,
+                  np.einsum("ij,ij->i", to_light, to_viewer), distance_mm, *material.coefficients,
                   ambient, diffuse, specular, reference_mm)
 
 
 @jit
-def phong_level(n_dot_l, n_dot_v, l_dot_v, distance_mm, ka, kd, ks, n, albedo, ambient,
-                diffuse, specular, reference_mm):
-    """I_r of :func:`phong` at one point, from the cosines between N, L and V.
+def phong_level(n_dot_l, n_dot_v, l_dot_v, distance_mm, material, light):
+    """I_r of :func:`phong` at one point, from the cosines between N, L and V, the
+    ``material`` (ka, kd, ks, n, albedo) (:attr:`PhongMaterial.coefficients`) and the
+    ``light`` (Ia, Id, Is, d_ref).
 
     V·R = 2(N·L)(N·V) − L·V for the mirror direction R = 2(N·L)N − L (:func:`reflect`).
     """
+    ka, kd, ks, n, albedo = material
+    ambient, diffuse, specular, reference_mm = light
     lit = n_dot_l > 0
     cos_spec = min(max(2.0 * n_dot_l * n_dot_v - l_dot_v, 0.0), 1.0)
     falloff = (reference_mm / distance_mm) ** 2
@@ -101,8 +110,9 @@ def phong_level(n_dot_l, n_dot_v, l_dot_v, distance_mm, ka, kd, ks, n, albedo, a
 def _phong_each(out, c):
     """:func:`phong_level` at each element of the columns c."""
     for i in range(out.size):
-        out[i] = phong_level(c[0][i], c[1][i], c[2][i], c[3][i], c[4][i], c[5][i], c[6][i],
-                             c[7][i], c[8][i], c[9][i], c[10][i], c[11][i], c[12][i])
+        out[i] = phong_level(c[0][i], c[1][i], c[2][i], c[3][i],
+                             (c[4][i], c[5][i], c[6][i], c[7][i], c[8][i]),
+                             (c[9][i], c[10][i], c[11][i], c[12][i]))
 
 
 _phong = elementwise(_phong_each)

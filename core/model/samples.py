@@ -10,6 +10,7 @@ from pathlib import Path
 from core.errors import InputError
 from core.model.part import Part, load_part
 from core.model.world import World, load_world
+from core.settings import Settings, build
 
 SAMPLE_DIR = Path(__file__).resolve().parents[2] / "sample_parts"
 
@@ -41,22 +42,21 @@ def cell_defaults(world: World) -> dict:
             "cell.turn_deg": round(turn, 9)}
 
 
-def placed_in_cell(part: Part, world: World | None, values: dict | None = None) -> Part:
-    """``part`` at its cell placement (:func:`core.model.cell.place`) under ``values``' ``cell.*``
-    settings, over a sample's own defaults."""
-    from core import settings
+def placed_in_cell(part: Part, world: World | None, chosen: Settings | None = None) -> Part:
+    """``part`` at its cell placement (:func:`core.model.cell.place`) under the ``chosen``
+    settings' ``cell.*`` given, over a sample's own defaults."""
     from core.model.cell import place
 
-    values = values or {}
+    given = chosen.given if chosen is not None else {}
     defaults = cell_defaults(world) if world is not None and part.source.startswith(
         "sample_parts/") else {}
-    return place(part, settings.build("cell", {**defaults, **values}))
+    return place(part, build("cell", {**defaults, **given}))
 
 
 def resolve_part(spec: str, units: str | None = None,
-                 values: dict | None = None) -> tuple[Part, World | None]:
-    """A part from a sample name or a mesh file path, placed in the cell by ``values``'
-    ``cell.*`` settings; a file has no world (no known truth)."""
+                 chosen: Settings | None = None) -> tuple[Part, World | None]:
+    """A part from a sample name or a mesh file path, placed in the cell by the ``chosen``
+    settings' ``cell.*``; a file has no world (no known truth)."""
     if spec in sample_names() and not Path(spec).suffix:
         if units not in (None, "mm"):
             raise InputError(f"sample part {spec} is in mm; drop --units {units}")
@@ -66,7 +66,7 @@ def resolve_part(spec: str, units: str | None = None,
                          "a mesh file path")
     else:
         part, world = load_part(spec, units=units), None
-    return placed_in_cell(part, world, values), world
+    return placed_in_cell(part, world, chosen), world
 
 
 def parts_table() -> str:

@@ -11,6 +11,7 @@ general form.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 
 import cv2
@@ -21,7 +22,7 @@ from numba.extending import get_cython_function_address
 
 from core.runtime.compiled import elementwise, jit
 from core.model.constraints import TaskConstraints
-from core.model.reflectance import phong_level
+from core.model.reflectance import PhongMaterial, phong_level
 from core.settings import need, need_finite, setting
 
 # scipy's Bessel J1 (Cephes), called by symbol name so that numba can cache the code calling it
@@ -135,6 +136,83 @@ def projector(tc: TaskConstraints, sensor: SensorConfig) -> Pinhole:
     f = min(w / (sensor.projector_margin * tc.fov_mm[0]),
             h / (sensor.projector_margin * tc.fov_mm[1])) * distance
     return Pinhole(f, f, w / 2, h / 2, w, h, np.column_stack([x, y, z]), centre)
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class Sensor:
+    """The instrument built once from TC and ``sensor.*`` (:func:`build_sensor`): what Γ
+    measures with and what the planner predicts with, in one record.
+
+    Attributes
+    ----------
+    tc : TaskConstraints
+    config : SensorConfig
+    camera, projector : Pinhole
+        The nominal pinhole pair in the sensor frame.
+    lens : (4,) tuple of float
+        Focal length f, focused distance s, aperture diameter A = f/N and pixel pitch (mm).
+    noise : (3,) tuple of float
+        The camera's read noise variance (DN²), gain (DN per electron) and rounding
+        variance (DN², 1/12) (:func:`camera_noise`).
+    white_dn, reference_mm : float
+        The projector's full white (DN) and the distance it holds at (mm)
+        (:func:`projector_level`).
+
+    A sensor pickles as its two settings records and is rebuilt on the other side, so
+    sending one to a worker process costs bytes, not its rays.
+
+    Examples
+    --------
+    >>> device = build_sensor(TaskConstraints(resolution_px=(64, 48)))
+    >>> device.rays.shape, device is build_sensor(TaskConstraints(resolution_px=(64, 48)))
+    ((3072, 3), True)
+    """
+
+    tc: TaskConstraints
+    config: SensorConfig
+    camera: Pinhole
+    projector: Pinhole
+    lens: tuple[float, float, float, float]
+    noise: tuple[float, float, float]
+    white_dn: float
+    reference_mm: float
+
+    @property
+    def rays(self) -> np.ndarray:
+        """(h * w, 3) float32, read-only: the camera's unit pixel rays in the sensor frame
+        (:func:`pixel_rays`), made once per TC."""
+        return _camera_rays(self.tc)
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        """The camera image's (height, width) in px."""
+        return self.camera.height, self.camera.width
+
+    @property
+    def radians_per_column(self) -> float:
+        """The finest fringe's phase per projector column, 2π·count/W (rad/px)."""
+        return 2 * np.pi * self.config.fringe_counts[-1] / self.config.projector_px[0]
+
+    def __reduce__(self):
+        return build_sensor, (self.tc, self.config)
+
+
+@functools.lru_cache(maxsize=8)
+def build_sensor(tc: TaskConstraints, config: SensorConfig | None = None) -> Sensor:
+    """The :class:`Sensor` of TC and ``config`` (default :class:`SensorConfig`), built once
+    per pair in a process."""
+    config = SensorConfig() if config is None else config
+    white_dn, reference_mm = projector_level(tc, config)
+    return Sensor(tc=tc, config=config, camera=camera(tc), projector=projector(tc, config),
+                  lens=lens(tc), noise=camera_noise(config), white_dn=float(white_dn),
+                  reference_mm=float(reference_mm))
+
+
+@functools.lru_cache(maxsize=4)
+def _camera_rays(tc: TaskConstraints) -> np.ndarray:
+    rays = pixel_rays(camera(tc)).astype(np.float32)
+    rays.setflags(write=False)
+    return rays
 
 
 def pixel_rays(cam: Pinhole) -> np.ndarray:
@@ -407,8 +485,8 @@ def _phase_noise_each(out, c):
 _phase_noise = elementwise(_phase_noise_each)
 
 
-def projector_light(normals, to_projector, to_camera, distance_mm, material: dict,
-                    tc: TaskConstraints, sensor: SensorConfig):
+def projector_light(normals, to_projector, to_camera, distance_mm, material: PhongMaterial,
+                    device: Sensor):
     """Camera levels (DN) the projector's full white adds at surface points (Eqn 2.11).
 
     Phong with the specular lobe energy-normalised by (n + 2)/2 (so a narrow lobe is a bright
@@ -421,8 +499,10 @@ def projector_light(normals, to_projector, to_camera, distance_mm, material: dic
         Unit vectors at the points.
     distance_mm : (n,) float
         Projector to point (mm).
-    material : dict of (n,) or scalar float
-        ``kd``, ``ks``, ``n``, ``albedo`` (and ``ka``, unused here).
+    material : PhongMaterial
+        The surface (its ``ka`` unused here).
+    device : Sensor
+        The projector's level and reference distance.
 
     Returns
     -------
@@ -432,8 +512,7 @@ def projector_light(normals, to_projector, to_camera, distance_mm, material: dic
     return _projector_white(np.einsum("ij,ij->i", normals, to_projector),
                             np.einsum("ij,ij->i", normals, to_camera),
                             np.einsum("ij,ij->i", to_projector, to_camera), distance_mm,
-                            material["kd"], material["ks"], material["n"], material["albedo"],
-                            *projector_level(tc, sensor))
+                            *material.coefficients, device.white_dn, device.reference_mm)
 
 
 def projector_level(tc: TaskConstraints, sensor: SensorConfig) -> tuple[float, float]:
@@ -444,20 +523,22 @@ def projector_level(tc: TaskConstraints, sensor: SensorConfig) -> tuple[float, f
 
 
 @jit
-def projector_white(n_dot_l, n_dot_v, l_dot_v, distance_mm, kd, ks, n, albedo, level,
-                    reference_mm):
+def projector_white(n_dot_l, n_dot_v, l_dot_v, distance_mm, material, level, reference_mm):
     """:func:`projector_light` at one point, from the cosines between N, L (to the projector)
-    and V (to the camera)."""
-    return phong_level(n_dot_l, n_dot_v, l_dot_v, distance_mm, 0.0, kd, ks, n, albedo, 0.0,
-                       level, level * (n + 2) / 2, reference_mm)
+    and V (to the camera), the ``material`` (ka, kd, ks, n, albedo), the projector's
+    ``level`` (DN) and its ``reference_mm``."""
+    _, kd, ks, n, albedo = material
+    return phong_level(n_dot_l, n_dot_v, l_dot_v, distance_mm, (0.0, kd, ks, n, albedo),
+                       (0.0, level, level * (n + 2) / 2, reference_mm))
 
 
 @jit
 def _projector_white_each(out, c):
     """:func:`projector_white` at each element of the columns c."""
     for i in range(out.size):
-        out[i] = projector_white(c[0][i], c[1][i], c[2][i], c[3][i], c[4][i], c[5][i], c[6][i],
-                                 c[7][i], c[8][i], c[9][i])
+        out[i] = projector_white(c[0][i], c[1][i], c[2][i], c[3][i],
+                                 (c[4][i], c[5][i], c[6][i], c[7][i], c[8][i]), c[9][i],
+                                 c[10][i])
 
 
 _projector_white = elementwise(_projector_white_each)

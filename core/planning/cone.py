@@ -10,7 +10,6 @@ each side of the camera.
 
 from __future__ import annotations
 
-import dataclasses
 import math
 
 import numpy as np
@@ -110,7 +109,7 @@ def cone_measurable(surf: Surface, index, ctx: PlanContext) -> np.ndarray:
         return np.zeros(0, bool)
     points, normals = surf.points[index], surf.normals[index]
     directions = cone_directions_many(normals, tc.theta2_deg)  # (m, D, 3)
-    proj = instrument.projector(tc, sensor)
+    proj = ctx.device.projector
     up = ups(directions)
     right = np.cross(-up, directions)  # the sensor frame's x = y × z, y = −up
     offsets = []
@@ -129,8 +128,7 @@ def cone_measurable(surf: Surface, index, ctx: PlanContext) -> np.ndarray:
     sample, d, r = np.nonzero(ok & surf.expected[index][:, None, None])
     to_cam = -directions[sample, d]
     white = instrument.projector_light(normals[sample], to_proj[sample, d, r], to_cam,
-                                       distance[sample, d, r], dataclasses.asdict(ctx.material),
-                                       tc, sensor)
+                                       distance[sample, d, r], ctx.material, ctx.device)
     bright = (white / 2 >= sensor.min_modulation_dn) & (white < sensor.full_scale_dn)
     sample, d, r = sample[bright], d[bright], r[bright]
     seen_camera = unoccluded(surf.scene, points[sample], cameras[sample, d])

@@ -15,7 +15,7 @@ from typing import Callable
 from core.model.constraints import TaskConstraints
 from core.planning.reachable import pick
 from core.model.reflectance import PhongMaterial
-from core.model.sensor import SensorConfig
+from core.model.sensor import Sensor, SensorConfig, build_sensor
 from core.model.viewpoint import Viewpoint
 
 
@@ -27,6 +27,9 @@ class PlanContext:
     ----------
     tc : TaskConstraints
     sensor : SensorConfig
+    device : Sensor
+        The instrument built from ``tc`` and ``sensor`` once (its pinholes, rays, lens and
+        noise model; not an argument: :func:`~core.model.sensor.build_sensor`).
     material : PhongMaterial
         The nominal surface every prediction assumes.
     reach_test : callable, optional
@@ -41,6 +44,8 @@ class PlanContext:
     >>> ctx = PlanContext(TaskConstraints())
     >>> ctx.reach_test is None and ctx.material == PhongMaterial()
     True
+    >>> ctx.device.camera.width == ctx.tc.resolution_px[0]
+    True
     """
 
     tc: TaskConstraints = dataclasses.field(default_factory=TaskConstraints)
@@ -48,6 +53,10 @@ class PlanContext:
     material: PhongMaterial = dataclasses.field(default_factory=PhongMaterial)
     reach_test: Callable[[Viewpoint], Viewpoint | None] | None = None
     require_reach: bool = False
+    device: Sensor = dataclasses.field(init=False, repr=False, compare=False)
+
+    def __post_init__(self):
+        object.__setattr__(self, "device", build_sensor(self.tc, self.sensor))
 
     def pick(self, scored, share=None, require: bool | None = None) -> Viewpoint | None:
         """The best of ``scored`` (float, Viewpoint) pairs the arm holds, as it holds it

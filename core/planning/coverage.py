@@ -175,7 +175,7 @@ def _in_view(surf: Surface, viewpoints, ctx: PlanContext, index: np.ndarray):
     the view's camera (p, 3), (p, 1), and to its projector."""
     tc, sensor = ctx.tc, ctx.sensor
     poses = np.array([sensor_frame(v) for v in viewpoints])  # (V, 4, 4)
-    cam, proj = instrument.camera(tc), instrument.projector(tc, sensor)
+    cam, proj = ctx.device.camera, ctx.device.projector
     cameras = poses[:, :3, 3]
     projectors = cameras + poses[:, :3, :3] @ proj.centre
     # every sample in every sensor frame, q = Rᵀ(p − c) (V, m, 3), and in its projector's
@@ -194,8 +194,8 @@ def _in_view(surf: Surface, viewpoints, ctx: PlanContext, index: np.ndarray):
     cos2, cos1 = np.cos(np.radians([tc.theta2_deg, tc.theta1_deg]))
     facing = ((np.einsum("ij,ij->i", n, to_cam) >= cos2)
               & (np.einsum("ij,ij->i", n, to_proj) >= cos1))
-    white = instrument.projector_light(n, to_proj, to_cam, distance[:, 0],
-                                       dataclasses.asdict(ctx.material), tc, sensor)
+    white = instrument.projector_light(n, to_proj, to_cam, distance[:, 0], ctx.material,
+                                       ctx.device)
     # the room's light is the world's and unknown here: judge the projector's light alone
     keep = facing & (white / 2 >= sensor.min_modulation_dn) & (white < sensor.full_scale_dn)
     return (view[keep], sample[keep], p[keep], (to_cam[keep], camera_mm[keep]),

@@ -30,7 +30,6 @@ import math
 import numpy as np
 import open3d as o3d
 
-from core.model import sensor as instrument
 from core.model.constraints import TaskConstraints
 from core.evaluation.evaluator import Evaluation
 from core.planning.cone import cone_views
@@ -38,7 +37,7 @@ from core.planning.context import PlanContext
 from core.planning.coverage import Surface, measurable, measurable_many
 from core.planning.initial import patch_axes, tiles
 from core.model.reflectance import PhongMaterial, reflect
-from core.model.sensor import SensorConfig
+from core.model.sensor import Sensor, SensorConfig
 from core.model.viewpoint import Viewpoint, sensor_frame
 from core.evaluation.voxels import packed_rows
 
@@ -91,11 +90,11 @@ def lobe_half_angle_deg(material: PhongMaterial, sensor: SensorConfig) -> float:
     return max(10.0, math.degrees(math.acos((sensor.full_scale_dn / peak) ** (1 / material.n))))
 
 
-def mirror_angle_deg(surf: Surface, samples, view: Viewpoint, tc, sensor) -> np.ndarray:
+def mirror_angle_deg(surf: Surface, samples, view: Viewpoint, device: Sensor) -> np.ndarray:
     """(m,) float: angle between each sample's ray to the camera and the projector's mirror
-    direction there (deg); small means glare."""
+    direction there (deg), the sensor ``device`` at ``view``; small means glare."""
     pose = sensor_frame(view)
-    proj = instrument.projector(tc, sensor)
+    proj = device.projector
     p, n = surf.points[samples], surf.normals[samples]
     to_proj = pose[:3, :3] @ proj.centre + pose[:3, 3] - p
     to_proj /= np.linalg.norm(to_proj, axis=1, keepdims=True)
@@ -215,7 +214,7 @@ def feedback_viewpoints(surf: Surface, evaluation: Evaluation, existing: list[Vi
         candidates = fresh
         if cluster.cause == "reflection":
             clear = [c for c in candidates if np.median(mirror_angle_deg(
-                surf, cluster.samples, c, tc, ctx.sensor)) > lobe]
+                surf, cluster.samples, c, ctx.device)) > lobe]
             candidates = clear or candidates
         if not candidates:
             continue

@@ -21,7 +21,7 @@ import numpy as np
 import scipy.spatial
 import trimesh
 
-from core import settings as registry
+from core.settings import Settings
 from core.model.cell import place, stable_poses, turntable_of
 from core.errors import InputError
 from core.planning.context import PlanContext
@@ -94,16 +94,17 @@ def _moved(view: Viewpoint, motion) -> Viewpoint:
                                direction=rotation @ view.direction, up=rotation @ view.up)
 
 
-def auto_place(part, values: dict | None = None, progress=None) -> list[PlacementScore]:
+def auto_place(part, chosen: Settings | None = None, progress=None) -> list[PlacementScore]:
     """Search resting poses, turns and positions on the table (the module's grid).
 
     Parameters
     ----------
     part : Part
         M in its own frame (its placement is replaced).
-    values : dict, optional
-        Settings by dotted name: the cell (table, work point), the robot, TC, sensor and the
-        nominal material; ``cell.pose``, ``cell.turn_deg`` and ``cell.offset_mm`` are searched.
+    chosen : Settings, optional
+        The cell (table, work point), the robot, TC, sensor and the nominal material
+        (default: the defaults); ``cell.pose``, ``cell.turn_deg`` and ``cell.offset_mm`` are
+        searched.
     progress : callable, optional
         ``progress(done, total)`` after each placement tried.
 
@@ -118,11 +119,10 @@ def auto_place(part, values: dict | None = None, progress=None) -> list[Placemen
     InputError
         When no placement fits on the table outside the arm's keep-out radius.
     """
-    values = dict(values or {})
-    cell = registry.build("cell", values)
-    ctx = PlanContext(*(registry.build(name, values) for name in ("tc", "sensor", "material")))
-    plan = registry.build("plan", values)
-    robot = registry.build("robot", values)
+    chosen = chosen or Settings.of()
+    cell = chosen.cell
+    ctx = PlanContext(chosen.tc, chosen.sensor, chosen.material)
+    plan, robot = chosen.plan, chosen.robot
     poses = stable_poses(part.mesh)
     searched = list(range(min(POSES, len(poses))))
     searched += [i for i, p in enumerate(poses) if p.file_orientation and i not in searched]
@@ -247,20 +247,20 @@ def _part_samples(entry) -> np.ndarray:
     return trimesh.transform_points(entry[6], np.linalg.inv(entry[0].placement))
 
 
-def arms_that_reach(surf, values: dict, table_z, turntable, current: str
+def arms_that_reach(surf, chosen: Settings, table_z, turntable, current: str
                     ) -> list[tuple[str, int, int]]:
     """The built-in arms (``robot.model``, :data:`core.robot.ARMS`) other than ``current``
     that hold some of the part's candidate views where it stands (CANDIDATES normal views of
     ``surf``, one roll each; the arm tries the others): (model, views held, views), the most
-    held first. For the message of a plan whose arm holds none.
+    held first, under the ``chosen`` settings. For the message of a plan whose arm holds none.
     """
-    tc = registry.build("tc", values)
+    tc = chosen.tc
     views = candidates(surf, tc, count=CANDIDATES, rotations_deg=(0.0,))
     found = []
     for model in ARMS:  # a handful of arms, each its candidates' reach
         if model == current:
             continue
-        robot = registry.build("robot", {**values, "robot.model": model, "robot.urdf": ""})
+        robot = chosen.but({"robot.model": model, "robot.urdf": ""}).robot
         test = ReachTest(robot, surf.mesh, table_z, turntable)
         held = sum(test(view) is not None for view in views)
         if held:

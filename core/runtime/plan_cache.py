@@ -23,6 +23,7 @@ from core.runtime.kept_files import (MAX_BYTES, ROOT, fingerprint, locked,  # no
                                      library_versions, prune, prune_with_locks,  # noqa: F401
                                      read_kept, write_atomic)  # noqa: F401
 from core.feedback.loop import FeedbackLoop
+from core.settings import Settings, build, parse_assignments
 
 FOLDER = ROOT / "out" / "plans"  # the app's cache of finished plans
 START_RESOLUTION = "640x512"  # the app's camera (the command line's default is 1280x1024)
@@ -40,12 +41,10 @@ def app_defaults(environ=os.environ) -> dict:
     InputError
         A value that is not a resolution the sensor can use.
     """
-    from core import settings
-
     text = environ.get("PLANNER_RESOLUTION", "").strip() or START_RESOLUTION
     try:
-        values = settings.parse_assignments([f"tc.resolution_px={text}"])
-        settings.build("tc", values)
+        values = parse_assignments([f"tc.resolution_px={text}"])
+        build("tc", values)
     except InputError as exc:
         raise InputError(f"PLANNER_RESOLUTION={text!r}: {exc}") from None
     return values
@@ -57,15 +56,16 @@ except InputError as exc:  # said by `make run` (main) and on every page
     APP_DEFAULTS, START_ERROR = app_defaults({}), f"{exc}; unset it or give WxH, e.g. 320x256"
 
 
-def plan_name(part, values: dict, seed: int) -> str:
-    """The file name of the finished plan of ``part`` (placed) with ``values`` and ``seed``."""
+def plan_name(part, chosen: Settings, seed: int) -> str:
+    """The file name of the finished plan of ``part`` (placed) with the ``chosen`` settings
+    (by those given) and ``seed``."""
     digest = hashlib.sha1(fingerprint().encode())
     digest.update(part.digest().encode())
-    digest.update(repr((sorted(values.items()), int(seed))).encode())
+    digest.update(repr((sorted(chosen.given.items()), int(seed))).encode())
     return f"{part.name}-{fingerprint()[:10]}-{digest.hexdigest()[:16]}.pkl"
 
 
-def finished(part, world, values: dict, seed: int = 0, folder: Path | None = FOLDER,
+def finished(part, world, chosen: Settings, seed: int = 0, folder: Path | None = FOLDER,
              spool: bool = True):
     """The finished plan of ``part`` in ``world`` (its scans spooled:
     :meth:`~core.feedback.loop.FeedbackLoop.spool_scans`; whole, every scan in memory, with
@@ -74,19 +74,19 @@ def finished(part, world, values: dict, seed: int = 0, folder: Path | None = FOL
     that asks for a plan being planned waits for it on the plan's lock file, then reads it.
     ``folder`` None: no disk."""
     if folder is None:
-        return _planned(part, world, values, seed, spool)
-    path = Path(folder) / plan_name(part, values, seed)
+        return _planned(part, world, chosen, seed, spool)
+    path = Path(folder) / plan_name(part, chosen, seed)
     with locked(path):
         if (loop := read_kept(path)) is not None:
             return loop
-        loop = _planned(part, world, values, seed, spool)
+        loop = _planned(part, world, chosen, seed, spool)
         write_atomic(path, pickle.dumps(loop, protocol=pickle.HIGHEST_PROTOCOL))
     prune_with_locks(path.parent)
     return loop
 
 
-def _planned(part, world, values: dict, seed: int, spool: bool):
-    loop = FeedbackLoop(part, world, dict(values), seed=seed)
+def _planned(part, world, chosen: Settings, seed: int, spool: bool):
+    loop = FeedbackLoop(part, world, chosen, seed=seed)
     loop.run()
     if spool:
         loop.spool_scans()
@@ -98,7 +98,7 @@ def app_start(name: str):
     from core.model.samples import load_sample, placed_in_cell
 
     part, world = load_sample(name)
-    return placed_in_cell(part, world, APP_DEFAULTS), world
+    return placed_in_cell(part, world, Settings.of(APP_DEFAULTS)), world
 
 
 def main() -> int:
@@ -109,10 +109,11 @@ def main() -> int:
         return 2
     for name in sample_names():
         part, world = app_start(name)
-        path = FOLDER / plan_name(part, APP_DEFAULTS, 0)
+        chosen = Settings.of(APP_DEFAULTS)
+        path = FOLDER / plan_name(part, chosen, 0)
         if not path.is_file():
             print(f"planning {name} at the app's starting settings (once) ...", file=sys.stderr)
-        finished(part, world, APP_DEFAULTS, 0)
+        finished(part, world, chosen, 0)
     return 0
 
 

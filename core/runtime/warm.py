@@ -15,6 +15,7 @@ from __future__ import annotations
 import sys
 import time
 from pathlib import Path
+from core.settings import Settings
 
 
 def cached() -> list[Path]:
@@ -36,17 +37,16 @@ def warm() -> float:
     from core.feedback.loop import FeedbackLoop
     from core.model.samples import load_sample
     from core.scanner import measure
-    from core.model.sensor import SensorConfig
+    from core.model.sensor import build_sensor
 
     start = time.perf_counter()
     part, world = load_sample("pillar")
     values = settings.parse_assignments(["tc.resolution_px=160x128", "loop.max_iter=0"])
-    loop = FeedbackLoop(part, world, values, seed=0)
+    loop = FeedbackLoop(part, world, Settings.of(values), seed=0)
     loop.run()
-    tc = TaskConstraints(resolution_px=(160, 128))
-    calibration = calibrate(tc, SensorConfig(), settings.build("world", {}), seed=0)
-    measure(loop._world, loop.viewpoints[0], tc, SensorConfig(), rng=0,
-            calibration=calibration)
+    device = build_sensor(TaskConstraints(resolution_px=(160, 128)))
+    calibration = calibrate(device, settings.build("world", {}), seed=0)
+    measure(loop._world, loop.viewpoints[0], device, rng=0, calibration=calibration)
     return time.perf_counter() - start
 
 

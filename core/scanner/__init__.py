@@ -20,7 +20,7 @@ The package follows the instrument's seams:
 """
 
 from core.scanner.exposure import PIECES, frame_sums, gaussian_sums
-from core.scanner.illumination import NO_HIT, sensor_rays
+from core.scanner.illumination import NO_HIT
 from core.scanner.processing import (BACKGROUND, CAUSE_NAMES, GLARE, GRAZING, LOW_CONTRAST,
                                      OUT_OF_FOCUS, SHADOW, VALID, pixel_verdicts)
 from core.scanner.scene import Scan, measure, white_frame
@@ -29,4 +29,4 @@ from core.scanner.world_scene import WorldScene, build_world_scene
 __all__ = ["BACKGROUND", "CAUSE_NAMES", "GLARE", "GRAZING", "LOW_CONTRAST", "NO_HIT",
            "OUT_OF_FOCUS", "PIECES", "SHADOW", "VALID", "Scan", "WorldScene",
            "build_world_scene", "frame_sums", "gaussian_sums", "measure", "pixel_verdicts",
-           "sensor_rays", "white_frame"]
+           "white_frame"]

@@ -13,7 +13,7 @@ import numpy as np
 from core.model import fringe, sensor as instrument
 from core.runtime.compiled import elementwise, in_ranges, jit, run_all
 from core.scanner.illumination import Light
-from core.model.sensor import SensorConfig
+from core.model.sensor import Sensor, SensorConfig
 
 
 PIECES = 4  # exposure runs in this many pieces (fixed, so a seed gives one scan everywhere)
@@ -66,8 +66,9 @@ def _extreme_cosine(phase, steps):
     return np.cos(min(r, spacing - r))
 
 
-def take_shots(light: Light, sensor: SensorConfig, shots, rng, gamma: float = 1.0) -> dict:
-    """Take M shots of the black, white and N-step fringe images; sum what decoding needs.
+def take_shots(light: Light, device: Sensor, shots, rng, gamma: float = 1.0) -> dict:
+    """Take M shots of the black, white and N-step fringe images of ``device``; sum what
+    decoding needs.
 
     A camera frame is the clean level plus read and shot noise, clipped at 0 and full scale and
     quantised to whole DN. The black and white frames, and the fringe frames of every pixel
@@ -84,12 +85,13 @@ def take_shots(light: Light, sensor: SensorConfig, shots, rng, gamma: float = 1.
         level Σ I·sin δ, Σ I·cos δ), ``saturated`` (frames at full scale) and ``peak`` (the
         brightest noiseless fringe frame).
     """
+    sensor = device.config
     offset = light.ambient + light.full_white / 2
     n = len(offset)
     peak, near_limit = np.empty(n, np.float32), np.empty(n, np.bool_)
     in_ranges(_limits, n, offset, light.full_white, light.amplitude, light.phases,
-              sensor.phase_steps, gamma, sensor.full_scale_dn,
-              np.array(instrument.camera_noise(sensor)), peak, near_limit)
+              sensor.phase_steps, gamma, sensor.full_scale_dn, np.array(device.noise), peak,
+              near_limit)
     out = {"peak": peak, "black": np.empty(n, np.float32), "white": np.empty(n, np.float32),
            **_new_sums(n, len(light.amplitude))}
     # each kind of exposure in pieces on the kernel threads, each piece with its own child

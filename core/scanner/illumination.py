@@ -15,9 +15,8 @@ import trimesh
 
 from core.model import sensor as instrument
 from core.runtime.compiled import in_ranges, jit
-from core.model.constraints import TaskConstraints
 from core.model.part import corner_normals
-from core.model.sensor import SensorConfig
+from core.model.sensor import Sensor
 
 if typing.TYPE_CHECKING:
     from core.scanner.world_scene import WorldScene
@@ -96,19 +95,18 @@ class Shading(typing.NamedTuple):
     phases: np.ndarray
 
 
-@functools.lru_cache(maxsize=4)
-def sensor_rays(tc: TaskConstraints) -> np.ndarray:
-    """(h * w, 3) float32: the camera's unit pixel rays in the sensor frame, cached per TC."""
-    return instrument.pixel_rays(instrument.camera(tc)).astype(np.float32)
-
-
-@functools.lru_cache(maxsize=4)
-def _world_rays(tc: TaskConstraints, distortion: tuple) -> np.ndarray:
+def _world_rays(device: Sensor, distortion: tuple) -> np.ndarray:
     """(h * w, 3) float32: the rays the camera really casts through its distorting lens
-    (the world's truth), cached per TC and distortion; the nominal rays when there is none."""
+    (the world's truth); the nominal rays when there is none."""
     if not any(distortion):
-        return sensor_rays(tc)
-    return instrument.lens_rays(instrument.camera(tc), distortion).astype(np.float32)
+        return device.rays
+    return _lens_rays(device, distortion)
+
+
+@functools.lru_cache(maxsize=4)
+def _lens_rays(device: Sensor, distortion: tuple) -> np.ndarray:
+    """:func:`_world_rays` through a distorting lens, cached per sensor and distortion."""
+    return instrument.lens_rays(device.camera, distortion).astype(np.float32)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -132,15 +130,17 @@ class Light:
     cos_projector: np.ndarray
 
 
-def illuminate(ws: WorldScene, tc, sensor: SensorConfig, cam, proj, pose) -> Light | None:
-    """The world's side of Γ: cast, shade and blur, from where the sensor really is.
+def illuminate(ws: WorldScene, device: Sensor, proj, pose) -> Light | None:
+    """The world's side of Γ: cast, shade and blur, from where the sensor really is
+    (``pose`` (4, 4), base from sensor), its projector ``proj`` where the world mounts it.
 
     The camera's rays meet the part (Open3D); :func:`_surface` finds, per hit pixel, the
     shading normal, the projector's direction and the projected pattern position; a second
     cast toward the projector finds the shadows; :func:`_shade` gives the Phong levels
     (Eqn 2.11) and each fringe level's amplitude after the pixel aperture and the blur.
     """
-    rays = _world_rays(tc, ws.settings.distortion)
+    rays = _world_rays(device, ws.settings.distortion)
+    cam = device.camera
     origin = pose[:3, 3]
     camera_rays = np.empty((len(rays), 6), np.float32)
     in_ranges(_camera_rays, len(rays), origin, np.ascontiguousarray(pose[:3, :3]), rays,
@@ -181,13 +181,12 @@ def illuminate(ws: WorldScene, tc, sensor: SensorConfig, cam, proj, pose) -> Lig
     if missing.any():
         slope[missing] = np.nanmedian(slope) if not missing.all() else 1.0
 
-    counts = np.array(sensor.fringe_counts, float)
-    white_dn, reference_mm = instrument.projector_level(tc, sensor)
+    counts = np.array(device.config.fringe_counts, float)
     lighting = Lighting(materials=ws.world.material_table(), counts=counts,
                         proj_width=float(proj.width),
-                        ambient_dn=float(ws.settings.ambient_dn * sensor.exposure),
-                        white_dn=float(white_dn), reference_mm=float(reference_mm),
-                        lens=np.array(instrument.lens(tc)))
+                        ambient_dn=float(ws.settings.ambient_dn * device.config.exposure),
+                        white_dn=device.white_dn, reference_mm=device.reference_mm,
+                        lens=np.array(device.lens))
     shading = Shading(lit=np.empty(n, np.bool_),
                       levels=np.empty((2, n), np.float32),  # ambient, full white
                       amplitude=np.empty((len(counts), n), np.float32),
@@ -304,8 +303,8 @@ def _shade(start, stop, seen, lighting, out):
         cos_camera, cos_projector, l_dot_v, distance, depth = geometry[:, i]
         ka, kd, ks, n, albedo = materials[region[i]]
         lit[i] = in_frustum[i] & (not blocked[i]) & (cos_projector > 0)
-        white = (instrument.projector_white(cos_projector, cos_camera, l_dot_v, distance, kd, ks,
-                                            n, albedo, white_dn, reference_mm)
+        white = (instrument.projector_white(cos_projector, cos_camera, l_dot_v, distance,
+                                            (ka, kd, ks, n, albedo), white_dn, reference_mm)
                  if lit[i] else 0.0)
         levels[0, i] = ambient_dn * ka * albedo
         levels[1, i] = white

@@ -12,9 +12,8 @@ import numpy as np
 
 from core.model import fringe, sensor as instrument
 from core.runtime.compiled import elementwise, in_ranges, jit
-from core.model.constraints import TaskConstraints
-from core.scanner.illumination import Light, dot3, sensor_rays, unit3
-from core.model.sensor import SensorConfig
+from core.scanner.illumination import Light, dot3, unit3
+from core.model.sensor import Sensor, SensorConfig
 
 
 CAUSE_NAMES = ("valid", "background", "shadow", "glare", "low_contrast", "out_of_focus",
@@ -119,13 +118,15 @@ class Decoded(typing.NamedTuple):
     column: np.ndarray
 
 
-def process_images(sums: dict, pixels, nominal, tc: TaskConstraints, sensor: SensorConfig,
-                    proj, shots: int, calibration=None) -> dict:
+def process_images(sums: dict, pixels, nominal, device: Sensor, shots: int,
+                   calibration=None) -> dict:
     """The image processor at each hit pixel: decode, unwrap, judge, triangulate (Eqn 2.5).
 
-    Without a calibration the camera ray meets the plane of the decoded projector column of
-    the nominal pinhole pair; with one, the phase is corrected by its look-up table, the ray
-    is the calibrated camera's and the depth is the pixel's own fit of depth to column.
+    ``pixels`` (n,) index the camera image; ``nominal`` (4, 4) is the pose the sensor
+    believes. Without a calibration the camera ray meets the plane of the decoded projector
+    column of ``device``'s nominal pinhole pair; with one, the phase is corrected by its
+    look-up table, the ray is the calibrated camera's and the depth is the pixel's own fit of
+    depth to column.
 
     Returns
     -------
@@ -138,8 +139,9 @@ def process_images(sums: dict, pixels, nominal, tc: TaskConstraints, sensor: Sen
     n = len(pixels)
     out = Decoded(code=np.empty(n, np.uint8), points=np.empty((n, 3)), depth=np.empty(n),
                   sigma_mm=np.empty(n), modulation_dn=np.empty(n), column=np.empty(n))
+    tc, sensor, proj = device.tc, device.config, device.projector
     if calibration is None:
-        rays, coefficients, lut = sensor_rays(tc), np.empty((0, 3), np.float32), np.empty(0)
+        rays, coefficients, lut = device.rays, np.empty((0, 3), np.float32), np.empty(0)
     else:
         rays, coefficients, lut = (calibration.rays, calibration.depth_coefficients,
                                    calibration.phase_lut)
@@ -152,7 +154,7 @@ def process_images(sums: dict, pixels, nominal, tc: TaskConstraints, sensor: Sen
                     fx=float(proj.fx), width=float(proj.width))
     camera = Camera(rotation=np.ascontiguousarray(nominal[:3, :3]), origin=nominal[:3, 3].copy(),
                     focus=np.array(tc.focus_limits_mm, float),
-                    noise=np.array(instrument.camera_noise(sensor)))
+                    noise=np.array(device.noise))
     in_ranges(_decode_and_triangulate, n, pixels, rays, frames, fringes, camera, planes,
               _judgement(sensor), Calibrated(coefficients=coefficients, lut=lut), out)
     return out._asdict()
@@ -303,8 +305,7 @@ def _one_sided(behind, here, ahead, step):
     return forward if abs(forward) <= abs(backward) else backward
 
 
-def depth_normals(depth, pixels, shape, cam, proj, tc: TaskConstraints, rotation,
-             stride: int = 4, rays=None):
+def depth_normals(depth, pixels, device: Sensor, rotation, stride: int = 4, rays=None):
     """Normals from the sensor's own depth map, and whether they exceed θ1 or θ2.
 
     The depth image (distance along the optical axis) is smoothed over 5 x 5 measured pixels
@@ -316,7 +317,8 @@ def depth_normals(depth, pixels, shape, cam, proj, tc: TaskConstraints, rotation
     Parameters
     ----------
     depth : (m,) float
-        Measured depth z (mm, sensor frame) at row-major ``pixels`` (m,) of an image ``shape``.
+        Measured depth z (mm, sensor frame) at row-major ``pixels`` (m,) of ``device``'s
+        camera image.
     rotation : (3, 3) float
         Base-from-sensor rotation the sensor believes (nominal).
     rays : (h * w, 3) float32, optional
@@ -328,7 +330,8 @@ def depth_normals(depth, pixels, shape, cam, proj, tc: TaskConstraints, rotation
         Unit normals toward the camera, in the base frame; NaN where undefined.
     grazing : (m,) bool
     """
-    h, w = shape
+    tc, cam, proj = device.tc, device.camera, device.projector
+    h, w = device.shape
     z = np.zeros(h * w, np.float32)
     mask = np.zeros(h * w, np.float32)
     z[pixels] = depth
@@ -337,7 +340,7 @@ def depth_normals(depth, pixels, shape, cam, proj, tc: TaskConstraints, rotation
     # z is 0 where not measured; only measured pixels get a depth, the rest NaN
     smooth = np.full((h, w), np.nan, np.float32)
     np.divide(cv2.blur(z, (5, 5)), cv2.blur(mask, (5, 5)), out=smooth, where=mask > 0)
-    view = DepthView(sensor_rays(tc) if rays is None else rays, float(cam.fx), float(cam.fy),
+    view = DepthView(device.rays if rays is None else rays, float(cam.fx), float(cam.fy),
                      proj.centre.astype(float), np.cos(np.radians([tc.theta2_deg, tc.theta1_deg])),
                      np.ascontiguousarray(rotation))
     out = DepthNormals(np.empty((len(pixels), 3)), np.empty(len(pixels), np.bool_))
@@ -386,8 +389,9 @@ def _depth_normals(start, stop, pixels, smooth, stride, view, out):
         grazing[j] = (-dot3(normal, ray) < cosines[0]) or (dot3(normal, to_proj) < cosines[1])
 
 
-def simulated_causes(light: Light, peak, tc: TaskConstraints, sensor: SensorConfig) -> np.ndarray:
+def simulated_causes(light: Light, peak, device: Sensor) -> np.ndarray:
     """The simulator's truth per hit pixel, in the same order of precedence as the sensor."""
+    tc, sensor = device.tc, device.config
     return _truths(light.lit, peak, light.amplitude[-1], light.depth, light.cos_camera,
                    light.cos_projector, sensor.full_scale_dn, sensor.min_modulation_dn,
                    *tc.focus_limits_mm, *np.cos(np.radians([tc.theta2_deg, tc.theta1_deg])))

@@ -13,14 +13,13 @@ import open3d as o3d
 import trimesh
 
 from core.model import sensor as instrument
-from core.model.constraints import TaskConstraints
 from core.errors import InputError
 from core.scanner.exposure import display_images, take_shots, noisy_frame, to_image
-from core.scanner.illumination import illuminate, sensor_rays
+from core.scanner.illumination import illuminate
 from core.scanner.processing import (BACKGROUND, CAUSE_NAMES, GRAZING, VALID, depth_normals,
                                      process_images, simulated_causes)
 from core.scanner.world_scene import WorldScene, build_world_scene  # noqa: F401
-from core.model.sensor import SensorConfig
+from core.model.sensor import Sensor
 from core.model.turntable import turn_about
 from core.model.viewpoint import Viewpoint, sensor_frame
 from core.model.world import WorldSettings
@@ -159,9 +158,9 @@ def _check_viewpoint(ws: WorldScene, viewpoint: Viewpoint) -> None:
                              "lies inside the part; move it out along the viewing direction")
 
 
-def measure(ws: WorldScene, viewpoint: Viewpoint, tc: TaskConstraints,
-            sensor: SensorConfig | None = None, *, rng: np.random.Generator | int | None = None,
-            keep_images: bool = False, calibration=None) -> Scan:
+def measure(ws: WorldScene, viewpoint: Viewpoint, device: Sensor, *,
+            rng: np.random.Generator | int | None = None, keep_images: bool = False,
+            calibration=None) -> Scan:
     """Γ at one viewpoint (Eqn 2.12): simulate the fringe images and reconstruct the points.
 
     Parameters
@@ -170,9 +169,9 @@ def measure(ws: WorldScene, viewpoint: Viewpoint, tc: TaskConstraints,
         The as-built part in the cell (:func:`build_world_scene`).
     viewpoint : Viewpoint
         The nominal pose; the world adds its robot pose error.
-    tc : TaskConstraints
-        Field of view, standoff, resolution, θ1/θ2 and the lens (focus limits).
-    sensor : SensorConfig, optional
+    device : Sensor
+        The instrument (:func:`core.model.sensor.build_sensor`): TC's field of view,
+        standoff, resolution, θ1/θ2 and lens, its pinholes and its noise model.
     rng : numpy Generator or int, optional
         Source of the pose error and the camera noise (a seed makes the scan repeatable).
     keep_images : bool
@@ -192,35 +191,32 @@ def measure(ws: WorldScene, viewpoint: Viewpoint, tc: TaskConstraints,
         another camera or projector.
     """
     start = time.perf_counter()
-    sensor = sensor or SensorConfig()
     rng = np.random.default_rng(rng)
     _check_viewpoint(ws, viewpoint)
     if calibration is not None:
-        calibration.check(tc, sensor)
-    cam, proj = instrument.camera(tc), instrument.projector(tc, sensor)
-    shape = (cam.height, cam.width)
+        calibration.check(device)
+    cam, shape = device.camera, device.shape
     nominal = sensor_frame(viewpoint)
     true_pose = table_error(ws, rng) @ nominal @ _pose_error(ws.settings, rng)
 
-    light = illuminate(ws, tc, sensor, cam, _mounted(proj, ws.settings), true_pose)
+    light = illuminate(ws, device, _mounted(device.projector, ws.settings), true_pose)
     if light is None:
         raise InputError(f"the view from {np.round(viewpoint.position, 1).tolist()} mm along "
                          f"{np.round(viewpoint.direction, 3).tolist()} sees nothing of the part; "
                          "point it at the part")
     pixels = light.pixels
     gamma = ws.settings.projector_gamma
-    sums = take_shots(light, sensor, viewpoint.shots, rng, gamma)
-    fringe_image, white_image = (display_images(light, sensor, rng, shape, gamma)
+    sums = take_shots(light, device, viewpoint.shots, rng, gamma)
+    fringe_image, white_image = (display_images(light, device.config, rng, shape, gamma)
                                  if keep_images else (None, None))
 
     # the image processor: decode, judge each pixel from its own images, triangulate
-    rays = sensor_rays(tc) if calibration is None else calibration.rays
-    seen = process_images(sums, pixels, nominal, tc, sensor, proj, viewpoint.shots,
-                           calibration)
+    rays = device.rays if calibration is None else calibration.rays
+    seen = process_images(sums, pixels, nominal, device, viewpoint.shots, calibration)
     code = seen["code"]
     kept = np.flatnonzero(code == VALID)
-    est_normals, grazing = depth_normals(seen["depth"].take(kept), pixels.take(kept), shape, cam,
-                                    proj, tc, nominal[:3, :3], rays=rays)
+    est_normals, grazing = depth_normals(seen["depth"].take(kept), pixels.take(kept), device,
+                                         nominal[:3, :3], rays=rays)
     code[kept[grazing]] = GRAZING
 
     # (indices, not boolean masks: taking rows by index is several times faster)
@@ -229,7 +225,7 @@ def measure(ws: WorldScene, viewpoint: Viewpoint, tc: TaskConstraints,
     causes = np.full(cam.height * cam.width, BACKGROUND, np.uint8)
     causes[pixels] = code
     true_causes = np.full(cam.height * cam.width, BACKGROUND, np.uint8)
-    true_causes[pixels] = simulated_causes(light, sums["peak"], tc, sensor)
+    true_causes[pixels] = simulated_causes(light, sums["peak"], device)
     return Scan(viewpoint=viewpoint, points=seen["points"].take(valid, axis=0),
                 sigma_mm=seen["sigma_mm"].take(valid),
                 modulation_dn=seen["modulation_dn"].take(valid),
@@ -241,8 +237,7 @@ def measure(ws: WorldScene, viewpoint: Viewpoint, tc: TaskConstraints,
                 else calibration.residual_mm.ravel()[pixels.take(valid)].astype(float))
 
 
-def white_frame(ws: WorldScene, viewpoint: Viewpoint, tc: TaskConstraints,
-                sensor: SensorConfig | None = None, *,
+def white_frame(ws: WorldScene, viewpoint: Viewpoint, device: Sensor, *,
                 rng: np.random.Generator | int | None = None) -> np.ndarray:
     """The camera's full-white frame at one viewpoint, 8-bit (h, w) uint8: the instrument's
     picture of a calibration target (the same casts, shading and camera noise as Γ's).
@@ -252,13 +247,10 @@ def white_frame(ws: WorldScene, viewpoint: Viewpoint, tc: TaskConstraints,
     InputError
         A view that sees nothing of the part.
     """
-    sensor = sensor or SensorConfig()
     rng = np.random.default_rng(rng)
-    cam, proj = instrument.camera(tc), instrument.projector(tc, sensor)
     pose = sensor_frame(viewpoint) @ _pose_error(ws.settings, rng)
-    light = illuminate(ws, tc, sensor, cam, _mounted(proj, ws.settings), pose)
+    light = illuminate(ws, device, _mounted(device.projector, ws.settings), pose)
     if light is None:
         raise InputError("the view sees nothing of the part; point it at the part")
-    white = noisy_frame(light.ambient + light.full_white, sensor, rng)
-    return to_image(white * (255.0 / sensor.full_scale_dn), light.pixels,
-                     (cam.height, cam.width))
+    white = noisy_frame(light.ambient + light.full_white, device.config, rng)
+    return to_image(white * (255.0 / device.config.full_scale_dn), light.pixels, device.shape)
