@@ -30,7 +30,7 @@ from core.model.samples import (cell_defaults, load_sample, placed_in_cell,  # n
                                 sample_names)
 from common import (named_parts, part_parser, plan_values, recorded, save_json,  # noqa: E402
                     table_head)
-from core.settings import Settings
+from core.settings import Settings  # noqa: E402
 
 
 def parts(names=None):

@@ -32,7 +32,7 @@ from core.robot.program import robot_program, timed  # noqa: E402
 from core.cli.report import loop_limits  # noqa: E402
 from core.model.samples import placed_in_cell  # noqa: E402
 from common import named_parts, part_parser, plan_values, save_json, table_head  # noqa: E402
-from core.settings import Settings
+from core.settings import Settings  # noqa: E402
 
 
 def simulated_s(program: dict, limits) -> float:

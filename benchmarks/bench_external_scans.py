@@ -39,7 +39,7 @@ from core import settings  # noqa: E402
 from core.cli.export import write_points  # noqa: E402
 from core.feedback.loop import FeedbackLoop  # noqa: E402
 from core.model.samples import resolve_part, sample_names  # noqa: E402
-from core.settings import Settings
+from core.settings import Settings  # noqa: E402
 
 CAD = [("benchmarks/cad/featuretype_block_in.stl", "in"),
        ("benchmarks/cad/bed_plate_250.step", None)]  # an STL in inches, a STEP

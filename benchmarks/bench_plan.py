@@ -19,7 +19,7 @@ from core import settings  # noqa: E402
 from core.feedback.loop import FeedbackLoop  # noqa: E402
 from core.model.samples import resolve_part  # noqa: E402
 from core.model.viewpoint import sensor_frame  # noqa: E402
-from core.settings import Settings
+from core.settings import Settings  # noqa: E402
 
 
 def floor_per_view(loop) -> float:

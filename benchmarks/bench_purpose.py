@@ -23,7 +23,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 from core import settings  # noqa: E402
 from core.feedback.loop import FeedbackLoop  # noqa: E402
 from core.model.samples import resolve_part  # noqa: E402
-from core.settings import Settings
+from core.settings import Settings  # noqa: E402
 
 # the defect each sample exists for, and the cause g_k answers it with (tests/test_loop.py)
 PURPOSE = {"glossy_dome": "reflection", "step_block": "shadow", "two_tone_plate": "inaccuracy",

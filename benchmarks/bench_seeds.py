@@ -25,7 +25,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 from core import settings  # noqa: E402
 from core.feedback.loop import FeedbackLoop  # noqa: E402
 from core.model.samples import resolve_part  # noqa: E402
-from core.settings import Settings
+from core.settings import Settings  # noqa: E402
 
 
 def run(name: str, seed: int, values: dict) -> dict:

@@ -37,7 +37,7 @@ from core.feedback.setup_cache import forget_setups, keep_setups_in  # noqa: E40
 from core.cli.report import plan_report  # noqa: E402
 from core.model.samples import placed_in_cell  # noqa: E402
 from common import named_parts, part_parser, plan_values, save_json, table_head  # noqa: E402
-from core.settings import Settings
+from core.settings import Settings  # noqa: E402
 
 
 def parts(names=None):

@@ -2,6 +2,7 @@
 
 import contextlib
 import json
+import os
 import re
 import subprocess
 import sys
@@ -78,6 +79,17 @@ def test_config_prints_every_setting_with_default_and_unit(capfd):
     assert result.returncode == 0
     assert "tc.standoff_mm" in result.stdout and "600" in result.stdout
     assert "loop.q_tol" in result.stdout and "0.025" in result.stdout
+
+
+def test_a_reader_that_left_ends_the_listing_quietly():
+    # `python -m core config | head -1`, the reader gone before the table is written
+    read_end, write_end = os.pipe()
+    os.close(read_end)
+    process = subprocess.Popen([sys.executable, "-m", "core", "config"], cwd=ROOT,
+                               stdout=write_end, stderr=subprocess.PIPE)
+    os.close(write_end)
+    _, err = process.communicate(timeout=120)
+    assert process.returncode == 1 and err == b"", err.decode()
 
 
 def test_part_reports_size_and_repairs_as_json(capfd):

@@ -25,9 +25,8 @@ from core.cli.export import write_png, write_points
 from core.feedback.loop import FeedbackLoop
 from core.model.samples import load_sample, resolve_part
 from core.scanner import build_world_scene
-from core.settings import build, parse_assignments
+from core.settings import Settings, build, parse_assignments
 from core.model.viewpoint import looking_at
-from core.settings import Settings
 
 ROOT = Path(__file__).resolve().parent.parent
 PART, SEED = "glossy_dome", 1

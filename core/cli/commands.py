@@ -7,6 +7,7 @@ import contextlib
 import json
 import signal
 import sys
+import time
 from pathlib import Path
 
 import numpy as np
@@ -17,11 +18,11 @@ from core.cli.report import calibration_block, part_summary
 from core.cli.console import OPEN_LINE, progress_line
 from core.cli.options import (calibrated, check_settings, check_out, parse_view, placement_file,
                               settings_of, writable_folder)
-from core.settings import Settings
+from core import settings
+from core.settings import Settings, config_table
 
 
 def plan_command(args) -> None:
-    from core import settings
     from core.cli.export import staged
     from core.cli.inspection_report import write_inspection_report
     from core.cli.report import plan_report
@@ -64,7 +65,6 @@ def loop_command(args) -> None:
     """``loop PART --scans DIR``: Λ, Q, K and g_k on the folder's scans
     (:func:`core.cli.scan_folder.replay`), the next views and their program, or the stop."""
     from core.cli import scan_folder
-    from core import settings
     from core.cli.export import staged
     from core.model.samples import resolve_part
 
@@ -152,9 +152,7 @@ def place_command(args) -> None:
 
 
 def sweep_command(args) -> None:
-    import time
 
-    from core import settings
 
     from core.cli import sweep
     from core.cli.export import staged
@@ -202,7 +200,6 @@ def sweep_command(args) -> None:
 
 
 def calibrate_command(args) -> None:
-    from core import settings
     from core.evaluation.calibration import TYPICAL_ERRORS, calibrate
     from core.cli.export import staged
     from core.model.sensor import build_sensor
@@ -223,9 +220,7 @@ def calibrate_command(args) -> None:
 
 
 def views_command(args) -> None:
-    import time
 
-    from core import settings
     from core.cli.export import staged, write_viewpoints
     from core.planning.context import PlanContext
     from core.planning.coverage import coverage, surface
@@ -263,7 +258,6 @@ def views_command(args) -> None:
 
 
 def scan_command(args) -> None:
-    from core import settings
     from core.cli.export import staged, write_scan
     from core.model.samples import resolve_part
     from core.model.sensor import build_sensor
@@ -346,7 +340,6 @@ def parts_command(args) -> None:
 
 def config_command(args) -> None:
     """``config``: every setting with its default, unit and meaning."""
-    from core.settings import config_table
 
     print(config_table())
 

@@ -27,6 +27,7 @@ from core.errors import InputError
 from core.cli.html_page import (RawHTML, escape, fig11_svg, fmt_number, fmt_share, fmt_vector,
                                 histogram_svg, html_facts, html_figure, html_matrix, html_table,
                                 trimmed_png)
+from core import settings
 
 REPORT_FILE = "report.html"
 ROOT = Path(__file__).resolve().parents[2]
@@ -189,7 +190,6 @@ def _tolerance(report: dict) -> float:
     """The error map's ± tolerance (mm): its own, else the plan's ``map.tolerance_mm``."""
     if report["error_map"].get("tolerance_mm") is not None:
         return float(report["error_map"]["tolerance_mm"])
-    from core import settings
 
     return float(report.get("settings", {}).get(
         "map.tolerance_mm", settings.declarations()["map.tolerance_mm"].default))
@@ -277,7 +277,6 @@ def _settings_section(plan: PlanFolder) -> str:
     chosen = plan.report.get("settings", {})
     if not chosen:
         return "<p>Every setting at its default (the appendix lists them).</p>"
-    from core import settings
 
     declared = settings.declarations()
     rows = [[name, value, declared[name].unit if name in declared else "",
@@ -289,7 +288,6 @@ def _settings_section(plan: PlanFolder) -> str:
 
 
 def _all_settings(plan: PlanFolder) -> str:
-    from core import settings
 
     chosen = plan.report.get("settings", {})
     rows = [[RawHTML(f"<b>{escape(name)}</b>") if name in chosen else name,
@@ -312,7 +310,6 @@ TABLE1 = (("setup", "setup", 0), ("k", "k", 0), ("sigma_mm", "σ model (mm)", No
 
 
 def _loop_section(plan: PlanFolder) -> str:
-    from core import settings
 
     rows = plan.table1
     if not rows:

@@ -187,6 +187,11 @@ def main(argv=None) -> int:
     except KeyboardInterrupt:
         error_line(INTERRUPTED)
         return 2
+    except BrokenPipeError:
+        # the reader of our output left (`python -m core config | head`): stop quietly, and
+        # keep Python's flush at exit from writing to the closed pipe again
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 1
     except OSError as exc:
         if exc.filename is None:
             raise

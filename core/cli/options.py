@@ -10,6 +10,7 @@ from pathlib import Path
 import numpy as np
 
 from core.errors import InputError
+from core import settings
 
 
 def at_least(least: int):
@@ -56,7 +57,6 @@ def common_options(parser, out_default: str = "out/<part>") -> None:
 
 def settings_of(args) -> dict:
     """Every setting's value: defaults, then the config file, then --resolution, then --set."""
-    from core import settings
     values = settings.load_config(args.config) if args.config else {}
     if args.resolution:
         values.update(settings.parse_assignments([f"tc.resolution_px={args.resolution}"]))
@@ -76,7 +76,6 @@ def parse_view(text: str) -> tuple[np.ndarray, np.ndarray]:
 
 def check_settings(values: dict) -> None:
     """Every bad setting, and an arm that does not load, reported before any work."""
-    from core import settings
     from core.robot import arm
 
     for section in settings.SECTIONS:
@@ -86,7 +85,6 @@ def check_settings(values: dict) -> None:
 
 def placement_file(path: str) -> dict:
     """The ``cell.*`` settings of a placement.toml (any other setting in it is refused)."""
-    from core import settings
 
     found = settings.load_config(path)
     other = sorted(k for k in found if not k.startswith("cell."))

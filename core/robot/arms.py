@@ -11,6 +11,7 @@ import functools
 import math
 import os
 import sys
+from importlib import metadata
 from pathlib import Path
 from xml.etree import ElementTree
 
@@ -211,8 +212,6 @@ def _puma() -> Arm:
                _last_joint_rolls_flange(m, frame))
 def robots_folder():
     """example-robot-data's ``robots/`` folder (the package ships URDFs, no Python module)."""
-    from importlib import metadata
-
     try:
         dist = metadata.distribution("example-robot-data")
     except metadata.PackageNotFoundError:

@@ -22,6 +22,7 @@ import dataclasses
 import io
 import threading
 import time
+from importlib import metadata
 from pathlib import Path
 
 import numpy as np
@@ -548,7 +549,6 @@ def collision_check_block(settings: RobotSettings) -> dict:
 
 
 def _ompl_version() -> str:
-    from importlib import metadata
 
     try:
         return metadata.version("ompl")

@@ -15,6 +15,8 @@ from __future__ import annotations
 import sys
 import time
 from pathlib import Path
+
+from core import settings
 from core.settings import Settings
 
 
@@ -31,7 +33,6 @@ def cached() -> list[Path]:
 
 def warm() -> float:
     """Compile every kernel a plan and a calibrated scan call; the seconds it took."""
-    from core import settings
     from core.evaluation.calibration import calibrate
     from core.model.constraints import TaskConstraints
     from core.feedback.loop import FeedbackLoop
