@@ -1,6 +1,7 @@
 """Δ (Eqn 2.15-2.16): signed distances, thinning, registration, and the map of the pillar."""
 
 import numpy as np
+import open3d as o3d
 import pytest
 import trimesh
 
@@ -73,6 +74,18 @@ def test_icp_removes_a_known_rigid_offset():
     np.testing.assert_allclose(fit.transform @ offset, np.eye(4), atol=2e-3)
     robot = register(moved, mesh, icp=False)
     assert robot.method == "robot frame only" and np.allclose(robot.transform, np.eye(4))
+
+
+def test_the_same_points_give_the_same_fit_to_the_last_bit():
+    # Open3D's ICP on two threads sums in the order they finish; a plan depends on its
+    # inputs alone, so the fit runs on one (and leaves Open3D's thread count as it was)
+    mesh = trimesh.creation.icosphere(4, 100.0)
+    rng = np.random.default_rng(0)
+    points = mesh.sample(100_000, seed=1) + rng.normal(0, 0.05, (100_000, 3)) + [0.3, -0.2, 0.1]
+    threads = o3d.utility.get_max_threads()
+    fits = [register(points, mesh, voxel_mm=1.0).transform for _ in range(4)]
+    assert all(np.array_equal(fits[0], fit) for fit in fits[1:])
+    assert o3d.utility.get_max_threads() == threads
 
 
 def test_summary_worst_and_go_no_go_colours():

@@ -8,9 +8,10 @@ stands proud (the pillar's left side) drag the whole cloud onto the CAD.
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
-
 import math
+import threading
 
 import numpy as np
 import open3d as o3d
@@ -103,13 +104,32 @@ def register(points, mesh: trimesh.Trimesh, *, icp: bool = True, voxel_mm: float
     target = cad_cloud(mesh) if target is None else target
     estimation = o3d.pipelines.registration.TransformationEstimationPointToPlane(
         o3d.pipelines.registration.TukeyLoss(k=tukey_mm))
-    result = o3d.pipelines.registration.registration_icp(
-        source, target, max_distance_mm, np.eye(4) if init is None else np.asarray(init, float),
-        estimation,
-        o3d.pipelines.registration.ICPConvergenceCriteria(max_iteration=iterations))
+    with one_thread():
+        result = o3d.pipelines.registration.registration_icp(
+            source, target, max_distance_mm,
+            np.eye(4) if init is None else np.asarray(init, float), estimation,
+            o3d.pipelines.registration.ICPConvergenceCriteria(max_iteration=iterations))
     return Registration(np.asarray(result.transformation), float(result.fitness),
                         float(result.inlier_rmse), method)
 
+
+
+_ONE_THREAD = threading.Lock()
+
+
+@contextlib.contextmanager
+def one_thread():
+    """Open3D on one thread for the block: its ICP sums the normal equations over threads
+    in whatever order they finish, so that two fits of the same points differ in their last
+    bits; on one thread the sum, and the fit, are the same every time (a plan depends on
+    its inputs alone). A lock keeps two fits from restoring each other's thread count."""
+    with _ONE_THREAD:
+        before = o3d.utility.get_max_threads()
+        o3d.utility.set_max_threads(1)
+        try:
+            yield
+        finally:
+            o3d.utility.set_max_threads(before)
 
 @dataclasses.dataclass(frozen=True)
 class Alignment:

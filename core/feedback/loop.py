@@ -85,10 +85,13 @@ class FeedbackLoop:
 
     Attributes
     ----------
+    chosen : core.settings.Settings
+        The settings this plan was made with; ``values`` (dict) holds those given, by dotted
+        name, as a report lists them.
     ctx : PlanContext
-        What f0, g_k and the measurable surface know: TC, the sensor, the nominal material,
-        the arm's reach test and ``loop.require_reach`` (each also read as ``loop.tc``,
-        ``loop.sensor``, ...).
+        What f0, g_k and the measurable surface know: TC, the sensor (``ctx.device``, built
+        once), the nominal material, the arm's reach test and ``loop.require_reach`` (each
+        also read as ``loop.tc``, ``loop.sensor``, ...).
     setup_reused : bool
         Whether f0 and the measurable surface came from an earlier plan (of this process, or
         of another through ``out/setups``) with the same part, cell, TC, sensor, nominal
