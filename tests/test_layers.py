@@ -159,3 +159,45 @@ def test_core_is_packages_by_concern_with_few_top_modules_and_none_long():
     assert max(lines.values()) <= 700, max(lines.items(), key=lambda item: item[1])
     for package in packages:  # each package says what it holds
         assert ast.get_docstring(ast.parse((ROOT / "core" / package / "__init__.py").read_text()))
+
+
+def positional_counts(folder: str = "core") -> list[tuple[str, int, bool]]:
+    """Every function of ``folder``: its "module:line:name", its positional parameters (self
+    and cls aside) and whether it is a compiled kernel (decorated ``@jit``)."""
+    counts = []
+    for path in modules(folder):
+        for node in ast.walk(ast.parse(path.read_text(), str(path))):
+            if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef)):
+                names = [a.arg for a in node.args.posonlyargs + node.args.args]
+                compiled = any(isinstance(d, ast.Name) and d.id == "jit"
+                               for d in node.decorator_list)
+                counts.append((f"{module_name(path)}:{node.lineno}:{node.name}",
+                               len([n for n in names if n not in ("self", "cls")]), compiled))
+    return counts
+
+
+def test_no_function_takes_more_than_eight_positional_parameters_a_kernel_twelve():
+    counts = positional_counts()
+    over = [(name, n) for name, n, compiled in counts if n > (12 if compiled else 8)]
+    assert over == [], over
+    # the check sees the kernels as kernels, and the records in their place
+    by_name = {name.split(":")[0] + ":" + name.split(":")[2]: (n, compiled)
+               for name, n, compiled in counts}
+    assert by_name["core.scanner.exposure:_limits"] == (12, True)
+    assert by_name["core.model.reflectance:phong"] == (5, False)
+    assert by_name["core.model.reflectance:phong_level"] == (6, True)
+
+
+def test_below_the_command_line_settings_travel_as_records_not_dicts():
+    # core.settings builds the records from dotted names; the command line reads them
+    loose = []
+    for path in modules("core"):
+        if "cli" in path.relative_to(ROOT).parts or path.name == "settings.py":
+            continue
+        for node in ast.walk(ast.parse(path.read_text(), str(path))):
+            if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef)):
+                for a in node.args.posonlyargs + node.args.args + node.args.kwonlyargs:
+                    if a.arg == "values" and a.annotation is not None and "dict" in ast.unparse(
+                            a.annotation):
+                        loose.append(f"{module_name(path)}:{node.name}")
+    assert loose == [], loose
