@@ -311,6 +311,26 @@ def as_dict(obj) -> dict[str, object]:
             if "meaning" in f.metadata}
 
 
+def config_markdown() -> str:
+    """Every setting as Markdown, a table per section (name, default, unit, meaning) under a
+    heading with the section's record: docs/settings.md's tables, ``config --markdown``.
+
+    >>> print(config_markdown().splitlines()[0])
+    ## `tc.*`: TaskConstraints
+    """
+    parts = []
+    for section in SECTIONS:
+        cls = section_class(section)
+        summary = (cls.__doc__ or "").strip().split("\n\n")[0].replace("\n", " ")
+        rows = [d for d in declarations().values() if d.name.startswith(section + ".")]
+        parts.append("\n".join(
+            [f"## `{section}.*`: {cls.__name__}", "", summary, "",
+             "| setting | default | unit | meaning |", "|---|---|---|---|"]
+            + [f"| `{d.name}` | {format_value(d.default)} | {d.unit} | "
+               f"{d.meaning.replace('|', chr(92) + '|')} |" for d in rows]))
+    return "\n\n".join(parts)
+
+
 def config_table() -> str:
     """Every setting as an aligned text table: name, default, unit, meaning."""
     rows = [(d.name, format_value(d.default), d.unit, d.meaning) for d in declarations().values()]

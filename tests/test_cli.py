@@ -79,6 +79,9 @@ def test_config_prints_every_setting_with_default_and_unit(capfd):
     assert result.returncode == 0
     assert "tc.standoff_mm" in result.stdout and "600" in result.stdout
     assert "loop.q_tol" in result.stdout and "0.025" in result.stdout
+    tables = run_here(capfd, "config", "--markdown")
+    assert tables.returncode == 0 and tables.stdout.startswith("## `tc.*`: TaskConstraints")
+    assert "| `loop.q_tol` | 0.025 |" in tables.stdout
 
 
 def test_a_reader_that_left_ends_the_listing_quietly():

@@ -65,3 +65,27 @@ def test_config_table_lists_every_setting_with_unit():
     for decl in settings.declarations().values():
         assert decl.name in table
     assert "320x256" in table and "deg" in table
+
+
+def test_docs_settings_md_holds_every_setting_as_the_declarations_have_it():
+    from pathlib import Path
+
+    page = (Path(__file__).resolve().parent.parent / "docs" / "settings.md").read_text()
+    tables = page.split("<!-- python -m core config --markdown -->\n")[1].split(
+        "\n<!-- end -->")[0]
+    assert tables == settings.config_markdown()  # regenerate with config --markdown
+    rows = [line for line in tables.splitlines() if line.startswith("| `")]
+    assert len(rows) == len(settings.declarations())
+    assert "| `tc.standoff_mm` | 600 | mm |" in tables
+
+
+def test_a_settings_record_holds_every_section_and_what_was_given():
+    chosen = settings.Settings.of(settings.parse_assignments(["tc.standoff_mm=550",
+                                                              "cell.setups=2"]))
+    assert chosen.tc.standoff_mm == 550.0 and chosen.cell.setups == "2"
+    assert chosen.given == {"tc.standoff_mm": 550.0, "cell.setups": "2"}
+    assert chosen.loop == settings.build("loop") and chosen.robot == settings.build("robot")
+    moved = chosen.but({"tc.standoff_mm": 600.0})
+    assert moved.tc.standoff_mm == 600.0 and chosen.tc.standoff_mm == 550.0
+    with pytest.raises(InputError, match="tc.standoff_mm"):
+        settings.Settings.of({"tc.standoff_mm": -5.0})

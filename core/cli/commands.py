@@ -19,7 +19,7 @@ from core.cli.console import OPEN_LINE, progress_line
 from core.cli.options import (calibrated, check_settings, check_out, parse_view, placement_file,
                               settings_of, writable_folder)
 from core import settings
-from core.settings import Settings, config_table
+from core.settings import Settings, config_markdown, config_table
 
 
 def plan_command(args) -> None:
@@ -339,9 +339,9 @@ def parts_command(args) -> None:
 
 
 def config_command(args) -> None:
-    """``config``: every setting with its default, unit and meaning."""
-
-    print(config_table())
+    """``config``: every setting with its default, unit and meaning (as Markdown tables with
+    ``--markdown``, docs/settings.md's)."""
+    print(config_markdown() if args.markdown else config_table())
 
 
 def part_command(args) -> None:

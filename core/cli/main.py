@@ -41,7 +41,9 @@ def _parser() -> argparse.ArgumentParser:
         return sub
 
     command("parts", "list the sample parts")
-    command("config", "print every setting with its default, unit and meaning")
+    config = command("config", "print every setting with its default, unit and meaning")
+    config.add_argument("--markdown", action="store_true",
+                        help="as Markdown tables, a section each (docs/settings.md)")
     part = command("part", "load a part and report its size and repairs")
     part.add_argument("part", help="a sample part's name or a mesh file path")
     part.add_argument("--units", choices=["mm", "m", "in"], help="the file's unit")
