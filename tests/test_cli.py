@@ -267,8 +267,11 @@ def test_plan_writes_report_table1_and_viewpoints_and_repeats_with_a_seed(tmp_pa
     assert 0 < float(last["sigma_mm"]) < 1.0 and 0 < float(last["measured_sigma_mm"]) < 1.0
     assert 0 < float(last["truth_rms_mm"]) < 1.0
     assert len(table) == len(report["iterations"]) + 1
-    rows = len((tmp_path / "0" / "viewpoints.csv").read_text().splitlines()) - 1
-    assert rows == len(report["viewpoints"])
+    rows = (tmp_path / "0" / "viewpoints.csv").read_text().splitlines()[1:]
+    assert len(rows) == len(report["viewpoints"])
+    for row, view in zip(rows, report["viewpoints"]):  # the report's pose, to the digit
+        numbers = [float(x) for x in row.split(",")[3:12]]
+        assert numbers == view["position_mm"] + view["direction"] + view["up"]
     strip = [{k: v for k, v in it.items() if k not in ("time_s", "timing_s")}
              for it in report["iterations"]]
     again = [{k: v for k, v in it.items() if k not in ("time_s", "timing_s")}

@@ -89,11 +89,15 @@ VIEWPOINT_COLUMNS = ("id", "k", "cause", "px_mm", "py_mm", "pz_mm", "vx", "vy", 
 
 def write_viewpoints(path: str | Path, viewpoints, setups=None) -> None:
     """Write viewpoints as CSV: id, k, cause, position (mm), direction, up, standoff, shots,
-    the table angle (deg) and, given ``setups`` (one number per view), the setup of each."""
+    the table angle (deg) and, given ``setups`` (one number per view), the setup of each.
+    The pose is report.json's (:func:`~core.model.viewpoint.as_reported`), to the digit."""
+    place, unit = REPORTED_DECIMALS
     rows = [",".join(VIEWPOINT_COLUMNS + (() if setups is None else ("setup",)))]
     for n, v in enumerate(viewpoints):
-        numbers = np.concatenate([v.position.round(4), v.direction.round(6), v.up.round(6)]) + 0.0
-        rows.append(",".join([str(v.id), str(v.k), v.cause, *(f"{x:g}" for x in numbers),
+        shown = as_reported(v)
+        numbers = np.concatenate([np.round(shown.position, place), np.round(shown.direction, unit),
+                                  np.round(shown.up, unit)]) + 0.0  # (no -0)
+        rows.append(",".join([str(v.id), str(v.k), v.cause, *(f"{x:.10g}" for x in numbers),
                               f"{v.standoff_mm:g}", str(v.shots), f"{v.table_deg:g}",
                               *(() if setups is None else (str(setups[n]),))]))
     Path(path).write_text("\n".join(rows) + "\n")
