@@ -75,7 +75,7 @@ with right:
     st.plotly_chart(ripple_figure(summary["ripple_spectrum_rad"]), key="ripple")
 
 st.subheader("Camera: recovered against the world's lens")
-true_k = instrument.opencv_matrix(instrument.camera(tc))
+true_k = instrument.opencv_matrix(instrument.build_sensor(tc).camera)
 k = calibration.camera_matrix
 rows = {"fx (px)": (true_k[0, 0], k[0, 0]), "fy (px)": (true_k[1, 1], k[1, 1]),
         "cx (px)": (true_k[0, 2], k[0, 2]), "cy (px)": (true_k[1, 2], k[1, 2])}
