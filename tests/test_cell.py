@@ -175,6 +175,34 @@ def test_a_centre_of_mass_outside_the_hull_is_never_handed_to_trimeshs_sampler(m
     assert probabilities.sum() == pytest.approx(1.0)
 
 
+@pytest.mark.timeout(120)  # before, trimesh's search took minutes on this sphere
+def test_a_finely_tessellated_round_part_gets_its_resting_poses_from_a_thinned_hull():
+    from core.model.cell import MAX_RESTING_FACES, thinned_for_poses, resting_faces
+
+    sphere = trimesh.creation.icosphere(6, 80.0)  # 81,920 faces, every one a resting face
+    assert resting_faces(sphere.convex_hull, sphere.center_mass) == len(sphere.faces)
+    thin = thinned_for_poses(sphere.convex_hull, sphere.center_mass)
+    assert len(thin.faces) <= 2 * MAX_RESTING_FACES
+    # the thinned hull lies within a grid cell of the sphere
+    assert np.abs(np.linalg.norm(thin.vertices, axis=1) - 80.0).max() < 1e-9
+    poses = stable_poses(sphere)
+    assert len(poses) == 8 and all(0 < p.probability < 0.02 for p in poses)
+    # a part of the benchmarks keeps its own hull, and so its poses
+    pillar = load_sample("pillar")[0].mesh
+    assert thinned_for_poses(pillar.convex_hull, pillar.center_mass) is None
+
+
+def test_a_part_with_nothing_to_measure_off_the_table_is_placed_without_a_traceback():
+    from core.planning.placement import auto_place
+    from core.planning.setcover import farthest_points
+
+    assert farthest_points(np.zeros((0, 3)), 10).shape == (0,)
+    triangle = trimesh.Trimesh([[0, 0, 0], [100, 0, 0], [0, 100, 0]], [[0, 1, 2]])
+    part = load_part(triangle.export(file_type="stl"), file_type="stl", name="triangle")
+    ranked = auto_place(part)  # (one of its sides rests on the table: nothing to aim at)
+    assert ranked and all(0.0 <= s.coverage <= 1.0 for s in ranked)
+
+
 @pytest.mark.parametrize("extents, changes, says", [
     ((680.0, 860.0, 50.0), {}, "turned to cell.turn_deg = 90 it fits"),
     ((160.0, 160.0, 50.0), {"offset_mm": (500.0, 0.0)}, "cell.offset_mm = 0x0) and it fits"),

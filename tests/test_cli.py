@@ -158,6 +158,21 @@ def test_scan_writes_its_report_cloud_and_images(tmp_path, capfd):
     assert {path.name for path in out.iterdir()} == written(capfd, "scan")  # as its --help says
 
 
+def test_a_scan_that_keeps_no_point_writes_its_files_and_says_why(tmp_path, capfd):
+    import open3d as o3d
+
+    # 5 m above the pillar: the sensor sees the part but keeps no pixel of it
+    out = tmp_path / "far"
+    result = run_here(capfd, "scan", "pillar", "--view", "0,0,5000,0,0,-1", "--resolution",
+                      "160x128", "--out", str(out))
+    assert result.returncode == 0, result.stderr
+    report = strict_json(out / "scan.json")
+    assert report["points"] == report["pixels"]["valid"] == 0 and report["sigma_mm"] is None
+    assert sum(report["pixels"].values()) - report["pixels"]["background"] > 0  # and why
+    cloud = o3d.t.io.read_point_cloud(str(out / "points.ply"))
+    assert len(cloud.point.positions) == 0 and "sigma_mm" in cloud.point
+
+
 def test_scan_is_repeatable_with_a_seed(tmp_path, capfd):
     reports = []
     for k, runner in enumerate((run, lambda *args: run_here(capfd, *args))):  # two processes

@@ -33,8 +33,12 @@ def write_points(path: str | Path, points, *, dtype=np.float32, **attributes) ->
 
     An attribute named ``colors`` may be (n, 3) uint8, one named ``normals`` (n, 3) float
     (written as nx, ny, nz). ``dtype`` is the numbers' type in the file: float32, or float64
-    where they must read back exactly (a scan that the loop reads again).
+    where they must read back exactly (a scan that the loop reads again). No points (a view
+    whose every pixel the sensor rejected) make a PLY of no vertices with the same properties.
     """
+    if len(points) == 0:
+        _write_empty_ply(path, dtype, attributes)
+        return
     cloud = o3d.t.geometry.PointCloud(o3d.core.Tensor(np.asarray(points, dtype)))
     for name, values in attributes.items():
         values = np.asarray(values)
@@ -46,6 +50,19 @@ def write_points(path: str | Path, points, *, dtype=np.float32, **attributes) ->
             cloud.point[name] = o3d.core.Tensor(values.astype(dtype).reshape(-1, 1))
     if not o3d.t.io.write_point_cloud(str(path), cloud):
         raise OSError(f"could not write {path}")
+
+
+def _write_empty_ply(path, dtype, attributes) -> None:
+    """:func:`write_points` of no points: the header alone (Open3D writes no empty cloud)."""
+    kind = "double" if np.dtype(dtype) == np.float64 else "float"
+    names = ["x", "y", "z"]
+    for name in attributes:
+        names += {"colors": [], "normals": ["nx", "ny", "nz"]}.get(name, [name])
+    lines = ["ply", "format binary_little_endian 1.0", "element vertex 0"]
+    lines += [f"property {kind} {name}" for name in names]
+    if "colors" in attributes:
+        lines += [f"property uchar {c}" for c in ("red", "green", "blue")]
+    Path(path).write_text("\n".join(lines + ["end_header"]) + "\n")
 
 
 def cause_image(causes: np.ndarray, counts: dict[str, int] | None = None) -> np.ndarray:

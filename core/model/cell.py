@@ -24,6 +24,12 @@ from core.model.turntable import Turntable, table_angles
 FILE_POSE_TOLERANCE_DEG = 1.0  # a stable pose this close to the file's z-up is the file's own
 FILE_POSE_MIN_PROBABILITY = 0.05  # ... and is kept only when it is this likely (not on an edge)
 MAX_POSES = 8  # resting poses offered, most stable first
+# trimesh's stable poses take time that grows with the hull's faces and with the faces the
+# part can rest on (a 14 k-face housing with 18 of them: 3 s; an 82 k-face sphere, every face
+# one: minutes). A hull with more is thinned first (:func:`thinned_hull`); every part of the
+# benchmarks (14,238 faces and 511 resting faces at most) keeps its own
+MAX_HULL_FACES = 20_000
+MAX_RESTING_FACES = 1_000
 
 
 @dataclasses.dataclass(frozen=True)
@@ -185,11 +191,60 @@ def trimesh_poses(mesh: trimesh.Trimesh) -> tuple[np.ndarray, np.ndarray]:
         if not inside:
             return np.zeros((0, 4, 4)), np.zeros(0)
         with np.errstate(invalid="ignore", divide="ignore"):  # sliver facets: NaN, dropped
-            transforms, probabilities = trimesh.poses.compute_stable_poses(mesh, inside[0])
+            transforms, probabilities = trimesh.poses.compute_stable_poses(
+                thinned_for_poses(hull, inside[0]) or mesh, inside[0])
     except (ValueError, IndexError, scipy.spatial.QhullError):  # qhull: no hull of it
         return np.zeros((0, 4, 4)), np.zeros(0)
     keep = np.isfinite(probabilities) & (probabilities > 0)
     return np.asarray(transforms).reshape(-1, 4, 4)[keep], np.asarray(probabilities)[keep]
+
+
+def thinned_hull(hull: trimesh.Trimesh, faces: int = MAX_HULL_FACES) -> trimesh.Trimesh:
+    """``hull`` itself if it has at most ``faces`` faces, else the convex hull of one of its
+    vertices per cell of a grid coarse enough to leave about half as many vertices as
+    ``faces`` (a hull's faces are about twice its vertices): the resting poses of a finely
+    tessellated round part (a sphere of 82 k facets) from a hull within a cell of it.
+
+    >>> sphere = trimesh.creation.icosphere(6, 80.0)
+    >>> thin = thinned_hull(sphere.convex_hull, 2000)
+    >>> bool(len(thin.faces) <= 2000 < len(sphere.faces))
+    True
+    """
+    if len(hull.faces) <= faces:
+        return hull
+    vertices = hull.vertices
+    span = float(np.ptp(vertices, axis=0).max())
+    cell = span * math.sqrt(2.0 / faces)  # a sphere's surface over cells of this side
+    while True:  # a few rounds: each coarser by a quarter
+        keys = np.floor((vertices - vertices.min(axis=0)) / cell).astype(np.int64)
+        _, first = np.unique(keys, axis=0, return_index=True)
+        thin = trimesh.convex.convex_hull(vertices[np.sort(first)])
+        if len(thin.faces) <= faces:
+            return thin
+        cell *= 1.25
+
+
+def resting_faces(hull: trimesh.Trimesh, centre) -> int:
+    """How many faces of ``hull`` the part can rest on: those the foot of the centre of mass
+    ``centre`` (3,) on their plane falls within (each a stable pose of trimesh's)."""
+    triangles, normals = hull.triangles, hull.face_normals
+    foot = centre - np.einsum("ij,ij->i", centre - triangles[:, 0], normals)[:, None] * normals
+    with np.errstate(invalid="ignore", divide="ignore"):  # sliver faces: not inside
+        inside = (trimesh.triangles.points_to_barycentric(triangles, foot) >= -1e-9).all(axis=1)
+    return int(inside.sum())
+
+
+def thinned_for_poses(hull: trimesh.Trimesh, centre) -> trimesh.Trimesh | None:
+    """``hull`` thinned (:func:`thinned_hull`) for trimesh's stable poses where it has over
+    MAX_HULL_FACES faces or over MAX_RESTING_FACES faces to rest on, and ``centre`` stays
+    inside the thinned one; None where the part's own mesh serves (as it always did)."""
+    thin = thinned_hull(hull)
+    if resting_faces(thin, centre) > MAX_RESTING_FACES:
+        thin = thinned_hull(thin, 2 * MAX_RESTING_FACES)
+    if thin is hull or not (np.einsum("ij,ij->i", centre - thin.triangles_center,
+                                      thin.face_normals) < 0).all():
+        return None  # (a thin part's centre left outside: the whole hull, slow but right)
+    return thin
 
 
 def _fallback_poses(mesh: trimesh.Trimesh) -> tuple[RestingPose, ...]:

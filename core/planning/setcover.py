@@ -21,7 +21,10 @@ from core.model.viewpoint import Viewpoint, looking_at
 
 
 def farthest_points(points, count: int, seed: int = 0) -> np.ndarray:
-    """(count,) int: indices of points spread evenly by farthest-point sampling."""
+    """(count,) int: indices of points (m, 3) spread evenly by farthest-point sampling (at
+    most m; none of no points)."""
+    if len(points) == 0 or count <= 0:
+        return np.zeros(0, int)
     rng = np.random.default_rng(seed)
     chosen = [int(rng.integers(len(points)))]
     distance = np.linalg.norm(points - points[chosen[0]], axis=1)
