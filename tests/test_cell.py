@@ -177,10 +177,10 @@ def test_a_centre_of_mass_outside_the_hull_is_never_handed_to_trimeshs_sampler(m
 
 @pytest.mark.timeout(120)  # before, trimesh's search took minutes on this sphere
 def test_a_finely_tessellated_round_part_gets_its_resting_poses_from_a_thinned_hull():
-    from core.model.cell import MAX_RESTING_FACES, thinned_for_poses, resting_faces
+    from core.model.cell import MAX_RESTING_FACES, stable_faces, thinned_for_poses
 
     sphere = trimesh.creation.icosphere(6, 80.0)  # 81,920 faces, every one a resting face
-    assert resting_faces(sphere.convex_hull, sphere.center_mass) == len(sphere.faces)
+    assert stable_faces(sphere.convex_hull, sphere.center_mass) == len(sphere.faces)
     thin = thinned_for_poses(sphere.convex_hull, sphere.center_mass)
     assert len(thin.faces) <= 2 * MAX_RESTING_FACES
     # the thinned hull lies within a grid cell of the sphere

@@ -329,6 +329,11 @@ def test_plan_writes_report_table1_and_viewpoints_and_repeats_with_a_seed(tmp_pa
     (("pillar", "--set", "cell.setups=0"), "cell.setups"),
     (("step_block", "--set", "cell.work_point_mm=1900x0", "--set", "cell.table_mm=5000x1000",
       "--resolution", "160x128"), "the UR10 holds"),  # beyond the PUMA 560, within a UR10
+    # the light, not the geometry: said so
+    (("pillar", "--set", "sensor.exposure=100", "--resolution", "160x128"),
+     "saturates the camera"),
+    (("pillar", "--set", "sensor.exposure=0.001", "--resolution", "160x128"),
+     "raise sensor.exposure or sensor.projector_dn"),
 ])
 def test_plan_bad_input_exits_2_with_one_error_line(args, message, capfd):
     result = run_here(capfd, "plan", *args, "--quiet")

@@ -23,8 +23,8 @@ from core.evaluation.evaluator import align, evaluate, joint_alignment, sigma_al
 from core.evaluation.registration import register_setup
 from core.planning.cone import ROLLS_DEG, cone_measurable, cone_views
 from core.planning.context import PlanContext
-from core.planning.coverage import (measurable, measurable_many, measured_by_any, ray_scene,
-                                    sample_graph, surface)
+from core.planning.coverage import (light_problem, measurable, measurable_many, measured_by_any,
+                                    ray_scene, sample_graph, surface)
 from core.planning.feedback import feedback_viewpoints
 from core.planning.initial import initial_viewpoints
 from core.planning.placement import arms_that_reach
@@ -275,6 +275,8 @@ class FeedbackLoop:
         """f0 and the measurable surface, computed."""
         start = time.perf_counter()
         viewpoints, _ = initial_viewpoints(self.surf, self.ctx, self.plan)
+        if not viewpoints and (problem := light_problem(self.ctx)):
+            raise InputError(f"f0 found no viewpoint for {self.part.name}: {problem}")
         if not viewpoints:
             reaches = f" that the {self.robot.title} reaches" if self.require_reach else ""
             others = arms_that_reach(self.surf, self.chosen, self.reach_test.table_z,

@@ -224,7 +224,7 @@ def thinned_hull(hull: trimesh.Trimesh, faces: int = MAX_HULL_FACES) -> trimesh.
         cell *= 1.25
 
 
-def resting_faces(hull: trimesh.Trimesh, centre) -> int:
+def stable_faces(hull: trimesh.Trimesh, centre) -> int:
     """How many faces of ``hull`` the part can rest on: those the foot of the centre of mass
     ``centre`` (3,) on their plane falls within (each a stable pose of trimesh's)."""
     triangles, normals = hull.triangles, hull.face_normals
@@ -239,7 +239,7 @@ def thinned_for_poses(hull: trimesh.Trimesh, centre) -> trimesh.Trimesh | None:
     MAX_HULL_FACES faces or over MAX_RESTING_FACES faces to rest on, and ``centre`` stays
     inside the thinned one; None where the part's own mesh serves (as it always did)."""
     thin = thinned_hull(hull)
-    if resting_faces(thin, centre) > MAX_RESTING_FACES:
+    if stable_faces(thin, centre) > MAX_RESTING_FACES:
         thin = thinned_hull(thin, 2 * MAX_RESTING_FACES)
     if thin is hull or not (np.einsum("ij,ij->i", centre - thin.triangles_center,
                                       thin.face_normals) < 0).all():

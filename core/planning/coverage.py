@@ -257,3 +257,37 @@ def coverage(surf: Surface, viewpoints, ctx: PlanContext) -> tuple[np.ndarray, f
     covered = measured_by_any(surf, list(viewpoints), ctx)
     total = surf.expected_area_mm2
     return covered, float(surf.weight[covered].sum() / total) if total else 0.0
+
+
+def light_problem(ctx: PlanContext) -> str | None:
+    """Why no surface of the nominal material could be measured in any view, if the light
+    is why: one line for a message, or None.
+
+    Too dark: the brightest the projector can make it (face on, diffuse and the specular
+    peak, Eqn 2.11) gives a fringe modulation under ``sensor.min_modulation_dn``. Too bright:
+    the dimmest admissible view (θ1 off the projector, at the far focus limit, off the
+    specular lobe) still saturates the camera. Both are what :func:`measurable_many` judges.
+
+    >>> from core.model.constraints import TaskConstraints
+    >>> from core.model.sensor import SensorConfig
+    >>> light_problem(PlanContext(TaskConstraints(), SensorConfig(exposure=100.0)))[:40]
+    'even the dimmest view saturates the came'
+    >>> light_problem(PlanContext()) is None
+    True
+    """
+    sensor, material, device = ctx.sensor, ctx.material, ctx.device
+    level = device.white_dn
+    brightest = level * (material.kd * material.albedo + material.ks * (material.n + 2) / 2)
+    far = ctx.tc.focus_limits_mm[1]
+    dimmest = (level * material.kd * material.albedo * math.cos(math.radians(ctx.tc.theta1_deg))
+               * (device.reference_mm / math.hypot(sensor.baseline_mm, far)) ** 2)
+    if brightest / 2 < sensor.min_modulation_dn:
+        return (f"the nominal material's fringe modulation is {brightest / 2:.3g} DN at best, "
+                f"under sensor.min_modulation_dn = {sensor.min_modulation_dn:g}: raise "
+                "sensor.exposure or sensor.projector_dn")
+    if dimmest >= sensor.full_scale_dn:
+        return (f"even the dimmest view saturates the camera ({dimmest:.4g} DN of full white "
+                f"at full scale {sensor.full_scale_dn:g} DN): lower sensor.exposure or "
+                "sensor.projector_dn")
+    return None
+
