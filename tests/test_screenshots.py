@@ -2,9 +2,10 @@
 from its URL, the main clicks, no exception box, and no blank 3D canvas."""
 
 import pytest
+from playwright.sync_api import TimeoutError as PlaywrightTimeout
 
 from tests.browser import (SHOTS, app_server, browser_page, full_page_shot, image_spread,
-                           wait_until_idle)
+                           painted, wait_until_idle)
 
 PAGES = {  # url path -> a text the page must show
     "": "Part M: the CAD model",
@@ -28,7 +29,14 @@ def server():
 
 
 def canvases_drawn(page, name: str) -> list[float]:
-    """The grey-level spread of every plotly WebGL canvas on the page (0 for a blank one)."""
+    """The grey-level spread of every plotly WebGL canvas on the page (0 for a blank one),
+    once plotly has made the first: on a busy machine it makes a 3D scene's canvases a
+    moment after the plot is laid out."""
+    try:
+        page.wait_for_selector(".js-plotly-plot .gl-container canvas", timeout=60_000)
+    except PlaywrightTimeout:
+        return []  # no 3D drawn in a minute: the caller's check fails on it
+    painted(page)
     canvases = page.locator(".js-plotly-plot .gl-container canvas")
     return [image_spread(canvases.nth(i).screenshot(path=str(SHOTS / f"{name}_3d_{i}.png")))
             for i in range(canvases.count())]
