@@ -190,9 +190,10 @@ def trimesh_poses(mesh: trimesh.Trimesh) -> tuple[np.ndarray, np.ndarray]:
             "ij,ij->i", c - hull.triangles_center, hull.face_normals) < 0).all()]
         if not inside:
             return np.zeros((0, 4, 4)), np.zeros(0)
+        thin = thinned_for_poses(hull, inside[0])
         with np.errstate(invalid="ignore", divide="ignore"):  # sliver facets: NaN, dropped
             transforms, probabilities = trimesh.poses.compute_stable_poses(
-                thinned_for_poses(hull, inside[0]) or mesh, inside[0])
+                mesh if thin is None else thin, inside[0])
     except (ValueError, IndexError, scipy.spatial.QhullError):  # qhull: no hull of it
         return np.zeros((0, 4, 4)), np.zeros(0)
     keep = np.isfinite(probabilities) & (probabilities > 0)
@@ -243,7 +244,7 @@ def thinned_for_poses(hull: trimesh.Trimesh, centre) -> trimesh.Trimesh | None:
         thin = thinned_hull(thin, 2 * MAX_RESTING_FACES)
     if thin is hull or not (np.einsum("ij,ij->i", centre - thin.triangles_center,
                                       thin.face_normals) < 0).all():
-        return None  # (a thin part's centre left outside: the whole hull, slow but right)
+        return None  # (a thin part's centre left outside: its own mesh, slow but right)
     return thin
 
 

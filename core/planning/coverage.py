@@ -263,8 +263,9 @@ def light_problem(ctx: PlanContext) -> str | None:
     """Why no surface of the nominal material could be measured in any view, if the light
     is why: one line for a message, or None.
 
-    Too dark: the brightest the projector can make it (face on, diffuse and the specular
-    peak, Eqn 2.11) gives a fringe modulation under ``sensor.min_modulation_dn``. Too bright:
+    Too dark: the brightest the projector can make it (face on at the near focus limit,
+    diffuse and the specular peak, Eqn 2.11) gives a fringe modulation under
+    ``sensor.min_modulation_dn``. Too bright:
     the dimmest admissible view (θ1 off the projector, at the far focus limit, off the
     specular lobe) still saturates the camera. Both are what :func:`measurable_many` judges.
 
@@ -277,10 +278,15 @@ def light_problem(ctx: PlanContext) -> str | None:
     """
     sensor, material, device = ctx.sensor, ctx.material, ctx.device
     level = device.white_dn
-    brightest = level * (material.kd * material.albedo + material.ks * (material.n + 2) / 2)
-    far = ctx.tc.focus_limits_mm[1]
-    dimmest = (level * material.kd * material.albedo * math.cos(math.radians(ctx.tc.theta1_deg))
-               * (device.reference_mm / math.hypot(sensor.baseline_mm, far)) ** 2)
+    near, far = ctx.tc.focus_limits_mm
+
+    def falloff(depth_mm):  # (d_ref/d)² of the projector's light at a depth (Eqn 2.11)
+        return (device.reference_mm / math.hypot(sensor.baseline_mm, depth_mm)) ** 2
+
+    brightest = level * falloff(near) * (material.kd * material.albedo
+                                         + material.ks * (material.n + 2) / 2)
+    dimmest = (level * falloff(far) * material.kd * material.albedo
+               * math.cos(math.radians(ctx.tc.theta1_deg)))
     if brightest / 2 < sensor.min_modulation_dn:
         return (f"the nominal material's fringe modulation is {brightest / 2:.3g} DN at best, "
                 f"under sensor.min_modulation_dn = {sensor.min_modulation_dn:g}: raise "
