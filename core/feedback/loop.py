@@ -105,7 +105,6 @@ class FeedbackLoop:
         settings = settings or Settings.of()
         self.calibration = calibration
         self.chosen = settings  # the settings this plan was made with
-        self.values = dict(settings.given)  # ... as they were given, by dotted name
         self.seed = seed
         self.setup, self.setup_tolerance_mm = setup, setup_tolerance_mm
         self._setup_reference = setup_reference
@@ -153,6 +152,8 @@ class FeedbackLoop:
         self._fused: dict = {}  # each scan's share of the fused surface, computed once
         self._joint: dict = {}  # (k, scans) -> the joint fit of those scans (joint_at)
 
+    values = property(lambda self: dict(self.chosen.given),
+                      doc="The settings given for this plan, by dotted name (as reports list).")
     tc = property(lambda self: self.ctx.tc, doc="TaskConstraints the plan is for.")
     sensor = property(lambda self: self.ctx.sensor, doc="SensorConfig the plan is for.")
     material = property(lambda self: self.ctx.material, doc="The nominal PhongMaterial.")
