@@ -168,20 +168,29 @@ class Evaluation:
         return counts
 
 
-def signed_distance(surf: Surface, points: np.ndarray) -> np.ndarray:
+def closest_on_m(surf: Surface, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """M's closest point to each of ``points`` (m, 3) (mm) and its triangle, from Open3D's
+    BVH: (m, 3) float32 (mm) and (m,) int. Each point's answer is its own, whatever others
+    are asked with it, so a query of a scan's points serves any subset of them."""
+    if len(points) == 0:
+        return np.zeros((0, 3), np.float32), np.zeros(0, np.int64)
+    closest = surf.scene.compute_closest_points(o3d.core.Tensor(points.astype(np.float32)))
+    return closest["points"].numpy(), closest["primitive_ids"].numpy().astype(np.int64)
+
+
+def signed_distance(surf: Surface, points: np.ndarray, closest=None) -> np.ndarray:
     """(m,) float: each point's signed distance to M (mm; + outside, by the closest
-    triangle's outward normal), from Open3D's BVH."""
+    triangle's outward normal); ``closest``: their :func:`closest_on_m`, if known."""
     if len(points) == 0:
         return np.zeros(0)
-    closest = surf.scene.compute_closest_points(o3d.core.Tensor(points.astype(np.float32)))
-    gap = points - closest["points"].numpy()
-    side = np.einsum("ij,ij->i", gap, surf.mesh.face_normals[
-        closest["primitive_ids"].numpy().astype(np.int64)])
+    foot, face = closest_on_m(surf, points) if closest is None else closest
+    gap = points - foot
+    side = np.einsum("ij,ij->i", gap, surf.mesh.face_normals[face])
     return np.linalg.norm(gap, axis=1) * np.where(side < 0, -1.0, 1.0)
 
 
 def cell_sums(surf: Surface, points: np.ndarray, normals: np.ndarray, sigma_mm: np.ndarray,
-              radius_mm: float):
+              radius_mm: float, closest=None):
     """Points matched to the surface samples they measure.
 
     Each point goes to its nearest surface sample if that lies within ``radius_mm``, on the
@@ -199,6 +208,8 @@ def cell_sums(surf: Surface, points: np.ndarray, normals: np.ndarray, sigma_mm: 
         Measured points and their estimated normals (mm, base frame).
     sigma_mm : (m,) float
     radius_mm : float
+    closest : ((m, 3) float, (m,) int), optional
+        The points' :func:`closest_on_m`, if known.
 
     Returns
     -------
@@ -218,7 +229,9 @@ def cell_sums(surf: Surface, points: np.ndarray, normals: np.ndarray, sigma_mm: 
     agree = np.einsum("ij,ij->i", np.nan_to_num(normals[hit]), surf.normals[cell])
     same_face = (np.abs(offset) < OFFSET_MM) & ((agree > 0.7) | np.isnan(normals[hit, 0]))
     hit, cell = hit[same_face], cell[same_face]
-    return hit, cell, signed_distance(surf, points[hit]), 1.0 / sigma_mm[hit].astype(float) ** 2
+    on_m = None if closest is None else (closest[0][hit], closest[1][hit])
+    return hit, cell, signed_distance(surf, points[hit], on_m), \
+        1.0 / sigma_mm[hit].astype(float) ** 2
 
 
 def scan_heights(surf: Surface, scan: Scan, radius_mm: float, stride: int = 1):
@@ -241,7 +254,7 @@ ROWS = ("mean_inverse_variance", "weight", "weighted_height", "count", "height_s
 ROW = {name: i for i, name in enumerate(ROWS)}
 
 
-def contribution(surf: Surface, scan: Scan, radius_mm: float) -> np.ndarray:
+def contribution(surf: Surface, scan: Scan, radius_mm: float, closest=None) -> np.ndarray:
     """(len(ROWS), n) float: one scan's share of the fused surface per sample.
 
     Rows (:data:`ROWS`), over the scan's points in the sample's cell, d a point's signed
@@ -250,14 +263,15 @@ def contribution(surf: Surface, scan: Scan, radius_mm: float) -> np.ndarray:
     Σ d/σ²; for the measured spread the count, Σ d and Σ d² (unweighted); for the scans'
     disagreement W·h² (h the scan's own height there, Σ d/σ² / W) and 1 (a scan that has
     the sample); Σ r², r the calibration's residual along the normal (0 without one).
-    Points are matched to samples by :func:`cell_sums`.
+    Points are matched to samples by :func:`cell_sums`; ``closest``: the scan's points'
+    :func:`closest_on_m`, if known.
     """
     n = len(surf.points)
     out = np.zeros((len(ROWS), n))
     if len(scan.points) == 0:
         return out
     hit, cell, height, w = cell_sums(surf, scan.points, scan.normals, scan.sigma_normal_mm,
-                                     radius_mm)
+                                     radius_mm, closest)
     count = np.bincount(cell, minlength=n)
     weight = np.bincount(cell, w, minlength=n)
     weighted = np.bincount(cell, w * height, minlength=n)
@@ -278,14 +292,17 @@ def contribution(surf: Surface, scan: Scan, radius_mm: float) -> np.ndarray:
 
 def _totals(surf: Surface, scans: list[Scan], radius_mm: float, cache: dict | None):
     """(len(ROWS), n) float: the :func:`contribution` of ``scans`` summed, each computed once
-    and kept in ``cache`` (by the scan's identity) as (samples it has, their columns)."""
+    and kept in ``cache`` (by the scan's identity) as (the scan, (samples it has, their
+    columns), the closest triangle of M to each of its points as (m,) int32, for
+    :func:`sigma_along_m`)."""
     cache = {} if cache is None else cache
     total = np.zeros((len(ROWS), len(surf.points)))
     for scan in scans:  # one vectorised pass per scan not seen before
         if id(scan) not in cache:
-            share = contribution(surf, scan, radius_mm)
+            closest = closest_on_m(surf, scan.points)
+            share = contribution(surf, scan, radius_mm, closest)
             has = np.flatnonzero(share[ROW["count"]])
-            cache[id(scan)] = (scan, (has, share[:, has]))
+            cache[id(scan)] = (scan, (has, share[:, has]), closest[1].astype(np.int32))
         has, columns = cache[id(scan)][1]
         total[:, has] += columns
     return total
@@ -370,7 +387,7 @@ def align(surf: Surface, scan: Scan, scans: list[Scan], radius_mm: float,
 
 
 def sigma_along_m(surf: Surface, points: np.ndarray, camera: np.ndarray,
-                  sigma_mm: np.ndarray) -> np.ndarray:
+                  sigma_mm: np.ndarray, faces: np.ndarray | None = None) -> np.ndarray:
     """(n,) float: σ along the camera rays ``sigma_mm`` (n,) of ``points`` (n, 3) seen off
     M: times |cos α|, α between each point's ray from ``camera`` (3,) (its scan's optical
     centre, mm) and M's normal at the point's closest point on M (|cos α| at least 0.2, as
@@ -380,13 +397,13 @@ def sigma_along_m(surf: Surface, points: np.ndarray, camera: np.ndarray,
     is noisy, and where the view grazes the surface, |cos α| of a noisy normal is biased up:
     the σ it gives overstates the error of the sensor's noisiest points about 1.5× (raw
     points of the sample parts, the top 3 % of σ, benchmarks/RESULTS.md). Λ and Δ know M,
-    and M's normal at the point is what its deviation is measured along.
+    and M's normal at the point is what its deviation is measured along. ``faces`` (n,) int:
+    the points' closest triangles (:func:`closest_on_m`), if known.
     """
     points = np.asarray(points, float)
     if not len(points):
         return np.zeros(0)
-    closest = surf.scene.compute_closest_points(o3d.core.Tensor(points.astype(np.float32)))
-    normals = surf.mesh.face_normals[closest["primitive_ids"].numpy()]
+    normals = surf.mesh.face_normals[closest_on_m(surf, points)[1] if faces is None else faces]
     ray = points - np.asarray(camera, float)
     ray /= np.linalg.norm(ray, axis=1, keepdims=True)
     cos = np.abs(np.einsum("ij,ij->i", ray, normals))

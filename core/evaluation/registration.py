@@ -60,7 +60,14 @@ def cad_cloud(mesh: trimesh.Trimesh, spacing_mm: float = 1.0, seed: int = 0):
     return cloud
 
 
-def register(points, mesh: trimesh.Trimesh, *, icp: bool = True, voxel_mm: float = 2.0,
+def voxel_thinned(points, voxel_mm: float) -> np.ndarray:
+    """(m, 3) float: ``points`` (n, 3) mm averaged per cell of a ``voxel_mm`` grid
+    (Open3D's voxel down-sampling), as :func:`register` thins what it fits."""
+    cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(np.asarray(points, float)))
+    return np.asarray(cloud.voxel_down_sample(voxel_mm).points)
+
+
+def register(points, mesh: trimesh.Trimesh, *, icp: bool = True, voxel_mm: float | None = 2.0,
              max_distance_mm: float = 3.0, tukey_mm: float = 0.3,
              iterations: int = 40, method: str = "ICP (point-to-plane, Tukey)",
              init=None, target=None) -> Registration:
@@ -74,8 +81,9 @@ def register(points, mesh: trimesh.Trimesh, *, icp: bool = True, voxel_mm: float
         M, placed (mm).
     icp : bool
         False: keep the robot frame (identity).
-    voxel_mm : float
-        The cloud is thinned on this grid for the fit.
+    voxel_mm : float or None
+        The cloud is thinned on this grid for the fit (:func:`voxel_thinned`); None: the
+        points are fitted as given (thinned already).
     max_distance_mm : float
         Correspondences farther than this are ignored.
     tukey_mm : float
@@ -99,8 +107,8 @@ def register(points, mesh: trimesh.Trimesh, *, icp: bool = True, voxel_mm: float
                          "viewpoints and the sensor settings")
     if not icp:
         return Registration(np.eye(4), 1.0, float("nan"), "robot frame only")
-    source = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points)).voxel_down_sample(
-        voxel_mm)
+    source = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(
+        points if voxel_mm is None else voxel_thinned(points, voxel_mm)))
     target = cad_cloud(mesh) if target is None else target
     estimation = o3d.pipelines.registration.TransformationEstimationPointToPlane(
         o3d.pipelines.registration.TukeyLoss(k=tukey_mm))
@@ -563,10 +571,11 @@ def register_setup(points: np.ndarray, mesh: trimesh.Trimesh, tolerance_mm: floa
     near = gap < tolerance_mm
     centre, length = seen[near].mean(axis=0), _radius(seen[near])
     weak = _weak(height_jacobian(seen[near], mesh.face_normals[face[near]], centre), length)
+    source = voxel_thinned(points, voxel_mm)  # what each stage fits, thinned once
     for distance in (tolerance_mm, *(3.0 * s for s in SEARCH_STEPS_MM)):
         # the loss as wide as the stage's search: a narrow one would ignore the walls a
         # misplacement of mm moves, and fit the faces it slides along alone
-        fit = register(points, mesh, max_distance_mm=max(distance, 1.0), voxel_mm=voxel_mm,
+        fit = register(source, mesh, max_distance_mm=max(distance, 1.0), voxel_mm=None,
                        tukey_mm=max(0.3, distance / 2), init=transform, iterations=60,
                        target=target)
         transform = fit.transform if not weak.shape[1] else _without(fit.transform, weak,
@@ -655,11 +664,12 @@ def _patch_bootstrap(jac: np.ndarray, residual: np.ndarray, points: np.ndarray,
                          return_inverse=True)
     patch = patch.ravel()
     count = int(patch.max()) + 1
-    # per patch: JᵀJ (count, 6, 6) and Jᵀr (count, 6)
-    normal = np.zeros((count, 6, 6))
-    np.add.at(normal, patch, jac[:, :, None] * jac[:, None, :])
-    moment = np.zeros((count, 6))
-    np.add.at(moment, patch, jac * residual[:, None])
+    # per patch: JᵀJ (count, 6, 6) and Jᵀr (count, 6), each entry summed by bincount
+    products = np.column_stack([(jac[:, :, None] * jac[:, None, :]).reshape(-1, 36),
+                                jac * residual[:, None]])
+    sums = np.stack([np.bincount(patch, column, minlength=count) for column in products.T],
+                    axis=1)
+    normal, moment = sums[:, :36].reshape(count, 6, 6), sums[:, 36:]
     rng = np.random.default_rng(seed)
     weights = rng.multinomial(count, np.full(count, 1.0 / count), size=draws).astype(float)
     solutions = np.linalg.solve(np.einsum("dp,pij->dij", weights, normal)

@@ -209,7 +209,7 @@ class FeedbackLoop:
         self.surf = dataclasses.replace(self.surf, scene=ray_scene(self.surf.mesh))
         self._world = build_world_scene(self._as_built_at(self.part), self._truth,
                                         self.chosen.world, self.material)
-        self._fused = {id(scan): (scan, share) for scan, share in self._fused.values()}
+        self._fused = {id(entry[0]): entry for entry in self._fused.values()}
 
     def _as_built_at(self, part):
         """The part where it really stands, for Γ's world (as planned, unless re-placed)."""
@@ -228,8 +228,8 @@ class FeedbackLoop:
         """
         kept = [s if isinstance(s, KeptScan) else kept_scan(s) for s in self.scans]
         for old, new in zip(self.scans, kept):
-            if old is not new and id(old) in self._fused:
-                self._fused[id(new)] = (new, self._fused.pop(id(old))[1])
+            if old is not new and id(old) in self._fused:  # its closest triangles go too
+                self._fused[id(new)] = (new, self._fused.pop(id(old))[1], None)
         self.scans = kept
 
     @property
@@ -269,8 +269,8 @@ class FeedbackLoop:
         :func:`core.evaluation.evaluator.sigma_along_m`), in its order."""
         scans = [s for s in self.scans if s.viewpoint.k <= k]
         return np.concatenate([sigma_along_m(self.surf, s.points, s.viewpoint.position,
-                                             s.sigma_mm) for s in scans]) if scans \
-            else np.zeros(0)
+                                             s.sigma_mm, self._fused.get(id(s), (None,) * 3)[2])
+                               for s in scans]) if scans else np.zeros(0)
 
     def _setup(self) -> Setup:
         """f0 and the measurable surface, computed."""
