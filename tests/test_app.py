@@ -17,7 +17,9 @@ from core.planning.placement import UNLIKELY_PENALTY, UNLIKELY_POSE
 
 APP = str(Path(__file__).resolve().parent.parent / "app.py")
 os.environ["PLANNER_WARM_UP"] = "none"  # no background plans of the app's own while testing
-QUICK = {"tc.resolution_px": (320, 256)}  # a small camera so whole plans take seconds
+QUICK = {"tc.resolution_px": (160, 128)}  # a small camera so whole plans take seconds
+# the error map's physics (its RMS against the truth) wants the points of 320 x 256
+MAPPED = {"tc.resolution_px": (320, 256)}
 # each new AppTest has Streamlit look for custom components in the metadata of every
 # installed package, about a second of CPU; the installed packages do not change while the
 # tests run, so they are read once
@@ -357,7 +359,7 @@ def test_changing_tc_after_a_plan_marks_it_stale():
 
 
 def test_error_map_page_renders_and_follows_the_tolerance():
-    at = opened("error_map", QUICK)
+    at = opened("error_map", MAPPED)
     assert not at.error
     shown = metrics(at)
     assert int(shown["Points"].replace(",", "")) > 10_000

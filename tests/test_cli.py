@@ -225,7 +225,7 @@ def test_plan_writes_report_table1_and_viewpoints_and_repeats_with_a_seed(tmp_pa
     reports = []
     for k, runner in enumerate((run, lambda *args: run_here(capfd, *args))):  # two processes
         out = tmp_path / str(k)
-        result = runner("plan", "two_tone_plate", "--resolution", "320x256", "--seed", "7",
+        result = runner("plan", "two_tone_plate", "--resolution", "160x128", "--seed", "7",
                      "--max-iter", "3", "--out", str(out))
         assert result.returncode == 0, result.stderr
         assert "k=0:" in result.stderr and "stop:" in result.stderr  # progress lines

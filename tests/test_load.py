@@ -14,12 +14,12 @@ from tests.load import Sampler, run_class
 
 @pytest.fixture(scope="module")
 def class_of_four():
-    # a server started at 320 x 256: seeds 0, 0 and 3 plan to the end; a fourth student runs
+    # a server started at 160 x 128: seeds 0, 0 and 3 plan to the end; a fourth student runs
     # their own plan (seed 5) and closes the browser 3 s later; their session is dropped 5 s
     # after that. The browsers draw no 3D (software WebGL would take the two cores from the
     # server whose sessions are under test; the server sends the same figures)
     with app_server(options=("--server.disconnectedSessionTTL", "5"),
-                    resolution="320x256") as url:
+                    resolution="160x128") as url:
         with Sampler(SERVER_PIDS[url]) as memory:
             rows = run_class(url, [0, 0, 3], timeout_s=500, leavers=[(5, 3.0)], webgl=False)
         print("class of four:", rows, f"peak {memory.peak_mb:.0f} MB, browsers "
@@ -58,7 +58,7 @@ def test_a_students_plan_is_the_command_lines_at_the_same_settings_and_seed(clas
     # default part, the server's camera, seed 0 (DESIGN.md: one seed, one plan)
     rows, _, _ = class_of_four
     shown = next(r["metrics"] for r in rows if r["seed"] == 0 and "metrics" in r)
-    subprocess.run([sys.executable, "-m", "core", "plan", "pillar", "--resolution", "320x256",
+    subprocess.run([sys.executable, "-m", "core", "plan", "pillar", "--resolution", "160x128",
                     "--seed", "0", "--out", str(tmp_path), "--quiet"], check=True, timeout=600)
     report = json.loads(next(tmp_path.rglob("report.json")).read_text())
     last = report["iterations"][-1]

@@ -21,10 +21,10 @@ DRAWN_3D = {"", "sensor", "plan", "error-map"}  # pages whose first view has 3D 
 
 @pytest.fixture(scope="module")
 def server():
-    # the app started at 320 x 256: what is checked is the pages in the browser, not the
+    # the app started at 160 x 128: what is checked is the pages in the browser, not the
     # plans; a page 3,000 px tall holds the tallest (2,760 px), so no full-page shot resizes
     # it and has its figures laid out and drawn again
-    with app_server(resolution="320x256") as url, browser_page(height=3000) as page:
+    with app_server(resolution="160x128") as url, browser_page(height=3000) as page:
         yield url, page
 
 
