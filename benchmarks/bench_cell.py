@@ -51,7 +51,7 @@ def run(name, part, world, arm, values):
     defaults = cell_defaults(world) if world is not None else {}
     ranked = auto_place(part, Settings.of({**defaults, **values}))
     place_s = time.perf_counter() - start
-    chosen = {**values, **ranked[0].values()}
+    chosen = Settings.of({**values, **ranked[0].values()})
     placed = placed_in_cell(part, world, chosen)
     start = time.perf_counter()
     loop = FeedbackLoop(placed, world, chosen)

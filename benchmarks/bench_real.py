@@ -33,6 +33,7 @@ HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE.parent))
 from core.model.part import load_part  # noqa: E402
 from core.model.samples import cell_defaults, placed_in_cell  # noqa: E402
+from core.settings import Settings  # noqa: E402
 from common import (named_parts, part_parser, plan_values, recorded, save_json,  # noqa: E402
                     table_head)
 
@@ -76,7 +77,8 @@ def run(name, part, world, values, baseline=True) -> dict:
     from core.planning.coverage import coverage
     from core.planning.setcover import set_cover_viewpoints
 
-    chosen = {**(cell_defaults(world) if world is not None else {}), **values, **placement(name)}
+    chosen = Settings.of({**(cell_defaults(world) if world is not None else {}), **values,
+                          **placement(name)})
     if name in FINER:  # the pose the coarser file rests in (stable poses' order can change)
         base = placed_in_cell(load_part(HERE / "cad" / "forearm_housing.step"), None, chosen)
         placed = dataclasses.replace(part, placement=base.placement, cell=base.cell)

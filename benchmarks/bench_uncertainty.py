@@ -30,6 +30,7 @@ from core.feedback.loop import FeedbackLoop  # noqa: E402
 from core.cli.report import measured_map  # noqa: E402
 from core.model.samples import cell_defaults, placed_in_cell  # noqa: E402
 from core.model.world import plain_world  # noqa: E402
+from core.settings import Settings  # noqa: E402
 
 DEFAULT = ("pillar,step_block,glossy_dome,two_tone_plate,featuretype_block,bearing_ring,"
            "forearm_housing,bed_plate_250")
@@ -39,12 +40,12 @@ def run(name, part, world, seed) -> dict:
     import bench_real
 
     values = settings.parse_assignments(["tc.resolution_px=320x256", "loop.max_iter=5"])
-    chosen = {**(cell_defaults(world) if world is not None else {}), **values,
-              **bench_real.placement(name)}
+    chosen = Settings.of({**(cell_defaults(world) if world is not None else {}), **values,
+                          **bench_real.placement(name)})
     placed = placed_in_cell(part, world, chosen)
     loop = FeedbackLoop(placed, world, chosen, seed=seed)
     loop.run()
-    _, emap, _, budget = measured_map(loop, settings.build("map", chosen))
+    _, emap, _, budget = measured_map(loop, chosen.map)
     truth = world if world is not None else plain_world(loop.material)
     check = uncertainty.validate(emap, budget["u"], truth, placed.placement)
     return {"part": name, "seed": seed, "points": len(emap.points), "scans": len(loop.scans),
