@@ -31,6 +31,7 @@ from core.model.samples import (cell_defaults, load_sample, placed_in_cell,  # n
 from common import (named_parts, part_parser, plan_values, recorded, save_json,  # noqa: E402
                     table_head)
 from core.settings import Settings  # noqa: E402
+from core.feedback.setup_cache import forget_setups, keep_setups_in  # noqa: E402
 
 
 def parts(names=None):
@@ -53,6 +54,7 @@ def run(name, part, world, arm, values):
     place_s = time.perf_counter() - start
     chosen = Settings.of({**values, **ranked[0].values()})
     placed = placed_in_cell(part, world, chosen)
+    forget_setups(files=False)
     start = time.perf_counter()
     loop = FeedbackLoop(placed, world, chosen)
     loop.run()
@@ -83,6 +85,7 @@ def main(argv=None):
     parser.add_argument("--arms", default="puma560,ur5")
     args = parser.parse_args(argv)
     values = plan_values(args.resolution, args.max_iter)
+    keep_setups_in(None)  # f0 and the measurable surface computed in each plan, timed there
     rows = [recorded(lambda: run(name, part, world, arm, values), {"part": name, "arm": arm},
                      kind)
             for name, part, world, kind in named_parts(parts, args.parts)

@@ -34,6 +34,7 @@ sys.path.insert(0, str(HERE.parent))
 from core.model.part import load_part  # noqa: E402
 from core.model.samples import cell_defaults, placed_in_cell  # noqa: E402
 from core.settings import Settings  # noqa: E402
+from core.feedback.setup_cache import forget_setups, keep_setups_in  # noqa: E402
 from common import (named_parts, part_parser, plan_values, recorded, save_json,  # noqa: E402
                     table_head)
 
@@ -84,6 +85,7 @@ def run(name, part, world, values, baseline=True) -> dict:
         placed = dataclasses.replace(part, placement=base.placement, cell=base.cell)
     else:
         placed = placed_in_cell(part, world, chosen)
+    forget_setups(files=False)
     start = time.perf_counter()
     loop = FeedbackLoop(placed, world, chosen)
     setup_s = time.perf_counter() - start
@@ -140,6 +142,7 @@ def main(argv=None):
     parser.add_argument("--no-baseline", action="store_true", help="skip the set-cover baseline")
     args = parser.parse_args(argv)
     values = plan_values(args.resolution, args.max_iter)
+    keep_setups_in(None)  # f0 and the measurable surface computed in each plan, timed there
     rows = [recorded(lambda: run(name, part, world, values, baseline=not args.no_baseline),
                      {"part": name}, kind)
             for name, part, world, kind in named_parts(parts, args.parts)]
