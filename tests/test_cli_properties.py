@@ -202,3 +202,31 @@ def test_a_plan_stopped_or_killed_midway_leaves_no_output_that_looks_finished(tm
         assert names == finished or "report.json" not in names
         assert all((out / n).read_bytes() == before[n] for n in names if n in before
                    and "report.json" in names)
+
+
+def test_a_stop_the_moment_the_staging_folder_is_made_finds_it_named(tmp_path, monkeypatch):
+    # a SIGTERM between mkdtemp and the folder's entry in STAGING left the folder behind
+    # (the handler removes what STAGING names): it is held off until the folder is named
+    import os
+    import tempfile
+
+    from core.cli import export
+
+    named_when_stopped = []
+    make = tempfile.mkdtemp
+
+    def make_then_stop(*args, **kwargs):
+        folder = make(*args, **kwargs)
+        os.kill(os.getpid(), signal.SIGTERM)  # the stop arrives as the folder exists
+        return folder
+
+    previous = signal.signal(signal.SIGTERM,
+                             lambda *_: named_when_stopped.append(set(export.STAGING)))
+    monkeypatch.setattr(export.tempfile, "mkdtemp", make_then_stop)
+    try:
+        with export.staged(tmp_path / "run", last="report.json") as folder:
+            (folder / "report.json").write_text("{}")
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+    assert named_when_stopped == [{folder}]
+    assert not export.STAGING and not folder.exists()

@@ -5,6 +5,7 @@ from __future__ import annotations
 import contextlib
 import os
 import shutil
+import signal
 import tempfile
 from pathlib import Path
 
@@ -208,8 +209,14 @@ def staged(out: str | Path, last: str):
     """
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    folder = Path(tempfile.mkdtemp(prefix=".partial-", dir=out))
-    STAGING.add(folder)
+    # a SIGTERM between making the folder and naming it in STAGING would leave it behind:
+    # held off until it is named, then delivered
+    held = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGTERM})
+    try:
+        folder = Path(tempfile.mkdtemp(prefix=".partial-", dir=out))
+        STAGING.add(folder)
+    finally:
+        signal.pthread_sigmask(signal.SIG_SETMASK, held)
     try:
         yield folder
         names = sorted(p.name for p in folder.iterdir() if p.name != last)
