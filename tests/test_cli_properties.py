@@ -205,24 +205,23 @@ def test_a_plan_stopped_or_killed_midway_leaves_no_output_that_looks_finished(tm
 
 
 def test_a_stop_the_moment_the_staging_folder_is_made_finds_it_named(tmp_path, monkeypatch):
-    # a SIGTERM between mkdtemp and the folder's entry in STAGING left the folder behind
-    # (the handler removes what STAGING names): it is held off until the folder is named
+    # the SIGTERM handler removes the folders STAGING names: one made before it was named
+    # was left behind by a stop in between (the suite caught it once)
     import os
-    import tempfile
 
     from core.cli import export
 
     named_when_stopped = []
-    make = tempfile.mkdtemp
+    make = Path.mkdir
 
-    def make_then_stop(*args, **kwargs):
-        folder = make(*args, **kwargs)
-        os.kill(os.getpid(), signal.SIGTERM)  # the stop arrives as the folder exists
-        return folder
+    def make_then_stop(path, *args, **kwargs):
+        make(path, *args, **kwargs)
+        if path.name.startswith(".partial-"):
+            os.kill(os.getpid(), signal.SIGTERM)  # the stop arrives as the folder exists
 
     previous = signal.signal(signal.SIGTERM,
                              lambda *_: named_when_stopped.append(set(export.STAGING)))
-    monkeypatch.setattr(export.tempfile, "mkdtemp", make_then_stop)
+    monkeypatch.setattr(Path, "mkdir", make_then_stop)
     try:
         with export.staged(tmp_path / "run", last="report.json") as folder:
             (folder / "report.json").write_text("{}")

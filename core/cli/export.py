@@ -5,8 +5,7 @@ from __future__ import annotations
 import contextlib
 import os
 import shutil
-import signal
-import tempfile
+import uuid
 from pathlib import Path
 
 import cv2
@@ -209,14 +208,11 @@ def staged(out: str | Path, last: str):
     """
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    # a SIGTERM between making the folder and naming it in STAGING would leave it behind:
-    # held off until it is named, then delivered
-    held = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGTERM})
-    try:
-        folder = Path(tempfile.mkdtemp(prefix=".partial-", dir=out))
-        STAGING.add(folder)
-    finally:
-        signal.pthread_sigmask(signal.SIG_SETMASK, held)
+    # named in STAGING before it exists, so that a SIGTERM at any moment finds it (a random
+    # name of 128 bits, which no other run's folder has)
+    folder = out / f".partial-{uuid.uuid4().hex}"
+    STAGING.add(folder)
+    folder.mkdir(mode=0o700)
     try:
         yield folder
         names = sorted(p.name for p in folder.iterdir() if p.name != last)
