@@ -16,6 +16,7 @@ within a few point spacings.
 from __future__ import annotations
 
 import dataclasses
+import typing
 
 import numpy as np
 import open3d as o3d
@@ -290,11 +291,31 @@ def contribution(surf: Surface, scan: Scan, radius_mm: float, closest=None) -> n
     return out
 
 
+class Share(typing.NamedTuple):
+    """A scan's share of the fused surface as Λ's cache keeps it (by the scan's identity).
+
+    Attributes
+    ----------
+    scan : Scan
+        The scan itself (its identity is the key while it lives).
+    has : (h,) int
+        The samples it has points in.
+    columns : (len(ROWS), h) float
+        Its :func:`contribution` at those samples.
+    faces : (m,) int32 or None
+        M's closest triangle to each of its points (:func:`closest_on_m`), for
+        :func:`sigma_along_m`; None once the scan is spooled.
+    """
+
+    scan: Scan
+    has: np.ndarray
+    columns: np.ndarray
+    faces: np.ndarray | None
+
+
 def _totals(surf: Surface, scans: list[Scan], radius_mm: float, cache: dict | None):
     """(len(ROWS), n) float: the :func:`contribution` of ``scans`` summed, each computed once
-    and kept in ``cache`` (by the scan's identity) as (the scan, (samples it has, their
-    columns), the closest triangle of M to each of its points as (m,) int32, for
-    :func:`sigma_along_m`)."""
+    and kept in ``cache`` as its :class:`Share`."""
     cache = {} if cache is None else cache
     total = np.zeros((len(ROWS), len(surf.points)))
     for scan in scans:  # one vectorised pass per scan not seen before
@@ -302,9 +323,9 @@ def _totals(surf: Surface, scans: list[Scan], radius_mm: float, cache: dict | No
             closest = closest_on_m(surf, scan.points)
             share = contribution(surf, scan, radius_mm, closest)
             has = np.flatnonzero(share[ROW["count"]])
-            cache[id(scan)] = (scan, (has, share[:, has]), closest[1].astype(np.int32))
-        has, columns = cache[id(scan)][1]
-        total[:, has] += columns
+            cache[id(scan)] = Share(scan, has, share[:, has], closest[1].astype(np.int32))
+        entry = cache[id(scan)]
+        total[:, entry.has] += entry.columns
     return total
 
 
@@ -441,7 +462,7 @@ def joint_alignment(surf: Surface, scans: list[Scan], alignments: list, cache: d
     jacobian = height_jacobian(surf.points, surf.normals, centre)
     weights, heights = np.zeros((len(scans), n)), np.full((len(scans), n), np.nan)
     for s, (scan, fit) in enumerate(zip(scans, alignments)):  # a scan's samples at a time
-        has, columns = cache[id(scan)][1]
+        has, columns = cache[id(scan)].has, cache[id(scan)].columns
         weight = columns[ROW["weight"]]
         kept = weight > 0
         has, weight = has[kept], weight[kept]

@@ -149,7 +149,7 @@ class FeedbackLoop:
         self._rng = np.random.default_rng(seed if setup == 1 else [seed, setup])
         self._elapsed = self._setup_s
         self._graph = sample_graph(self.surf, 2.0 * self.surf.spacing_mm)
-        self._fused: dict = {}  # each scan's share of the fused surface, computed once
+        self._fused: dict = {}  # id(scan) -> its Share of the fused surface, computed once
         self._joint: dict = {}  # (k, scans) -> the joint fit of those scans (joint_at)
 
     values = property(lambda self: dict(self.chosen.given),
@@ -209,7 +209,7 @@ class FeedbackLoop:
         self.surf = dataclasses.replace(self.surf, scene=ray_scene(self.surf.mesh))
         self._world = build_world_scene(self._as_built_at(self.part), self._truth,
                                         self.chosen.world, self.material)
-        self._fused = {id(entry[0]): entry for entry in self._fused.values()}
+        self._fused = {id(entry.scan): entry for entry in self._fused.values()}
 
     def _as_built_at(self, part):
         """The part where it really stands, for Γ's world (as planned, unless re-placed)."""
@@ -229,7 +229,7 @@ class FeedbackLoop:
         kept = [s if isinstance(s, KeptScan) else kept_scan(s) for s in self.scans]
         for old, new in zip(self.scans, kept):
             if old is not new and id(old) in self._fused:  # its closest triangles go too
-                self._fused[id(new)] = (new, self._fused.pop(id(old))[1], None)
+                self._fused[id(new)] = self._fused.pop(id(old))._replace(scan=new, faces=None)
         self.scans = kept
 
     @property
@@ -268,9 +268,10 @@ class FeedbackLoop:
         """(n,) float: the σ of each point of :meth:`cloud_at` ``k`` along M's normal (mm,
         :func:`core.evaluation.evaluator.sigma_along_m`), in its order."""
         scans = [s for s in self.scans if s.viewpoint.k <= k]
+        faces = [entry.faces if (entry := self._fused.get(id(s))) else None for s in scans]
         return np.concatenate([sigma_along_m(self.surf, s.points, s.viewpoint.position,
-                                             s.sigma_mm, self._fused.get(id(s), (None,) * 3)[2])
-                               for s in scans]) if scans else np.zeros(0)
+                                             s.sigma_mm, f) for s, f in zip(scans, faces)]) \
+            if scans else np.zeros(0)
 
     def _setup(self) -> Setup:
         """f0 and the measurable surface, computed."""

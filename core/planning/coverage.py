@@ -296,4 +296,3 @@ def light_problem(ctx: PlanContext) -> str | None:
                 f"at full scale {sensor.full_scale_dn:g} DN): lower sensor.exposure or "
                 "sensor.projector_dn")
     return None
-
