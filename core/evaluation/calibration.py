@@ -192,6 +192,7 @@ def load_calibration(path) -> Calibration:
 
 # --- what the calibration rig measures ---------------------------------------------------
 
+
 def _plate(size=(900.0, 800.0), checker: bool = False):
     """A flat matte plate (mm) with its top at z = 0; a checkerboard on it if ``checker``."""
     from core.model.part import load_part

@@ -139,6 +139,7 @@ def one_thread():
         finally:
             o3d.utility.set_max_threads(before)
 
+
 @dataclasses.dataclass(frozen=True)
 class Alignment:
     """A scan's rigid correction onto the fused surface of the scans before it.

@@ -42,6 +42,8 @@ ARMS = {  # robot.model -> the URDF in example-robot-data's robots/ folder (None
 ARM_TITLES = {"puma560": "PUMA 560", "ur3": "UR3", "ur5": "UR5", "ur10": "UR10",
               "ur3_limited": "UR3 (joints ±180°)", "ur5_limited": "UR5 (joints ±180°)",
               "ur10_limited": "UR10 (joints ±180°)", "xarm7": "xArm7"}
+
+
 @dataclasses.dataclass(frozen=True)
 class RobotSettings:
     """Settings ``robot.*``: which arm carries the sensor, and how the sensor sits on it."""
@@ -109,11 +111,15 @@ class RobotSettings:
     def title(self) -> str:
         """The arm's name for people (``"PUMA 560"``, ``"UR5"``, the URDF's robot name)."""
         return arm(self).title
+
+
 def dh_matrix(theta, d, a, alpha) -> np.ndarray:
     """The standard DH link transform Rz(θ)·Tz(d)·Tx(a)·Rx(α), (4, 4)."""
     ct, st, ca, sa = math.cos(theta), math.sin(theta), math.cos(alpha), math.sin(alpha)
     return np.array([[ct, -st * ca, st * sa, a * ct], [st, ct * ca, -ct * sa, a * st],
                      [0, sa, ca, d], [0, 0, 0, 1.0]])
+
+
 @functools.lru_cache(maxsize=1)
 def model() -> tuple[pin.Model, int]:
     """The PUMA 560 as a Pinocchio model and the id of its flange frame.
@@ -131,8 +137,12 @@ def model() -> tuple[pin.Model, int]:
     m.lowerPositionLimit = np.radians([lo for lo, _ in LIMITS_DEG])
     m.upperPositionLimit = np.radians([hi for _, hi in LIMITS_DEG])
     return m, frame
+
+
 NAMED_DEG = {"qz": (0, 0, 0, 0, 0, 0), "qr": (0, 90, -90, 0, 0, 0), "qs": (0, 0, -90, 0, 0, 0),
              "qn": (0, 45, 180, 0, 45, 0)}
+
+
 @dataclasses.dataclass(frozen=True, eq=False)
 class Arm:
     """A serial arm as Pinocchio sees it, with what reach needs of it.
@@ -181,6 +191,8 @@ class Arm:
         data = self.model.createData()
         pin.framesForwardKinematics(self.model, data, np.asarray(q, float))
         return data
+
+
 def _last_joint_rolls_flange(m: pin.Model, flange: int) -> bool:
     """Whether turning the last joint spins the flange about its own z through its origin."""
     data = m.createData()
@@ -192,6 +204,8 @@ def _last_joint_rolls_flange(m: pin.Model, flange: int) -> bool:
     change = np.linalg.inv(before) @ data.oMf[flange].homogeneous
     axis = pin.log3(change[:3, :3])
     return bool(np.linalg.norm(change[:3, 3]) < 1e-9 and abs(abs(axis[2]) - 0.1) < 1e-9)
+
+
 def _chain_reach(m: pin.Model, flange: int) -> tuple[float, np.ndarray]:
     """The stretched length of the chain from its first moving joint to the flange (m), an
     upper bound of the flange's distance from that joint, and that joint's origin."""
@@ -201,6 +215,8 @@ def _chain_reach(m: pin.Model, flange: int) -> tuple[float, np.ndarray]:
     origins.append(data.oMf[flange].translation)
     lengths = np.linalg.norm(np.diff(origins, axis=0), axis=1)
     return float(lengths.sum()), np.array(origins[0])
+
+
 def _puma() -> Arm:
     m, frame = model()
     combos = [(s1, e, w) for s1 in (0.0, math.pi) for e in (-0.6, 0.6) for w in (-1.0, 1.0)]
@@ -210,6 +226,8 @@ def _puma() -> Arm:
                np.zeros(3), np.array(NAMED_DEG["qr"], float),
                "standard DH (Corke & Armstrong-Hélouvry 1994), limits " + LIMIT_SET,
                _last_joint_rolls_flange(m, frame))
+
+
 def robots_folder():
     """example-robot-data's ``robots/`` folder (the package ships URDFs, no Python module)."""
     try:
@@ -218,6 +236,8 @@ def robots_folder():
         raise InputError("robot models other than the PUMA 560 need the example-robot-data "
                          "package; run `make run` (or pip install -r requirements.txt)") from None
     return Path(dist.locate_file("cmeel.prefix/share/example-robot-data/robots"))
+
+
 @contextlib.contextmanager
 def _stderr_to_null():
     """Silence the C++ URDF parser's own messages on file descriptor 2 (ours say it better)."""
@@ -230,6 +250,8 @@ def _stderr_to_null():
     finally:
         os.dup2(saved, 2)
         os.close(saved)
+
+
 def _urdf_arm(name: str, path: Path, flange_frame: str, title: str | None = None) -> Arm:
     try:
         ElementTree.parse(path)
@@ -269,6 +291,8 @@ def _urdf_arm(name: str, path: Path, flange_frame: str, title: str | None = None
     return Arm(name, title or m.name or path.stem, m, frame, seeds, reach_m, shoulder, ready,
                f"URDF {path.name}" + (f" ({path.parent.parent.name} in example-robot-data)"
                                       if title else ""), _last_joint_rolls_flange(m, frame))
+
+
 @functools.lru_cache(maxsize=8)
 def _arm(name: str, urdf: str, flange_frame: str) -> Arm:
     if name == "puma560":
@@ -282,10 +306,14 @@ def _arm(name: str, urdf: str, flange_frame: str) -> Arm:
     if name not in ARMS:
         raise InputError(f"no robot model {name!r}; choose one of {', '.join(ARMS)} or urdf")
     return _urdf_arm(name, robots_folder() / ARMS[name], flange_frame, ARM_TITLES[name])
+
+
 def arm(settings: RobotSettings | None = None) -> Arm:
     """The arm of ``robot.model`` (and ``robot.urdf``, ``robot.flange_frame``), loaded once."""
     settings = settings or RobotSettings()
     return _arm(settings.model, settings.urdf, settings.flange_frame)
+
+
 def tool_transform(settings: RobotSettings) -> np.ndarray:
     """(4, 4) float: flange-from-sensor (mm), from ``robot.tool_xyz_mm`` and
     ``robot.tool_rpy_deg``; by default the camera 150 mm out on the flange's z axis, looking
@@ -294,6 +322,8 @@ def tool_transform(settings: RobotSettings) -> np.ndarray:
     matrix[:3, :3] = pin.rpy.rpyToMatrix(np.radians(settings.tool_rpy_deg))
     matrix[:3, 3] = settings.tool_xyz_mm
     return matrix
+
+
 def robot_block(settings: RobotSettings, placement) -> dict:
     """What report.json says of the robot, enough to recompute FK from the joints."""
     robot = arm(settings)

@@ -27,6 +27,8 @@ def _part_model(vertices: bytes, faces: bytes) -> coal.BVHModelOBBRSS:
     model.addTriangles(f)
     model.endModel()
     return model
+
+
 @dataclasses.dataclass(frozen=True, eq=False)
 class PosedMesh:
     """A placed part moved rigidly without copying it: the collision checks use the
@@ -44,6 +46,8 @@ class PosedMesh:
 
     mesh: object
     pose: np.ndarray
+
+
 def part_model(mesh) -> coal.BVHModelOBBRSS:
     """The placed part as coal's bounding-volume hierarchy (mm), built once per mesh object
     (and once per distinct geometry): hashing the triangles on every check cost more than
@@ -56,7 +60,11 @@ def part_model(mesh) -> coal.BVHModelOBBRSS:
                                 np.ascontiguousarray(mesh.faces, np.int64).tobytes())
         weakref.finalize(mesh, _BVH.pop, key, None)  # forgotten with the mesh
     return _BVH[key]
+
+
 _BVH: dict = {}
+
+
 def sensor_box(viewpoint: Viewpoint, settings: RobotSettings | None = None):
     """The sensor body as a box from the camera back to the flange, centred on the baseline's
     middle: its extents (3,) mm and its base-from-box pose (4, 4), mm."""
@@ -66,11 +74,15 @@ def sensor_box(viewpoint: Viewpoint, settings: RobotSettings | None = None):
     pose = sensor_frame(viewpoint)
     pose[:3, 3] = pose[:3, :3] @ [length / 2 - 45.0, 0.0, -depth / 2] + pose[:3, 3]
     return np.array([length, height, depth]), pose
+
+
 @functools.lru_cache(maxsize=8)
 def _sensor_depth(tool_xyz_mm, tool_rpy_deg) -> float:
     """How far the flange lies behind the camera along the view axis (mm, at least 1)."""
     tool = tool_transform(RobotSettings(tool_xyz_mm=tool_xyz_mm, tool_rpy_deg=tool_rpy_deg))
     return max(-float(np.linalg.inv(tool)[2, 3]), 1.0)
+
+
 def _collides(shape, pose, other, other_pose=None) -> bool:
     """Whether ``shape`` at ``pose`` (4, 4) meets ``other`` (at ``other_pose``, a coal
     Transform3s; identity by default) (coal)."""
@@ -78,6 +90,8 @@ def _collides(shape, pose, other, other_pose=None) -> bool:
     coal.collide(shape, coal.Transform3s(pose[:3, :3], pose[:3, 3]), other,
                  other_pose or coal.Transform3s(), request, result)
     return result.isCollision()
+
+
 def sensor_collides(viewpoint: Viewpoint, mesh, settings: RobotSettings | None = None,
                     table_z: float | None = None) -> bool:
     """Whether the sensor body and flange (:func:`sensor_box`) intersect the part (coal, the
@@ -93,26 +107,38 @@ def sensor_collides(viewpoint: Viewpoint, mesh, settings: RobotSettings | None =
                                        part_bounds(mesh)):
         return False
     return _collides(coal.Box(*extents), pose, part_model(mesh), part_pose(mesh))
+
+
 _CORNERS = np.array([[x, y, z] for x in (-0.5, 0.5) for y in (-0.5, 0.5) for z in (-0.5, 0.5)])
+
+
 def pedestal(settings: RobotSettings, table_z: float):
     """The robot's pedestal as coal sees it: a cylinder about the base axis from the table
     top up to the first joint (mm), and its pose (identity: it is given in the base frame)."""
     top = float(arm(settings).shoulder_m[2] * 1000.0)
     height = max(top - table_z, 1.0)
     return _pedestal(settings.pedestal_radius_mm, height, (top + table_z) / 2)
+
+
 @functools.lru_cache(maxsize=8)
 def _pedestal(radius: float, height: float, middle: float):
     column = coal.Cylinder(max(radius, 1e-3), height)
     return column, coal.Transform3s(np.eye(3), np.array([0.0, 0.0, middle]))
+
+
 def _boxes_meet(low, high, bounds) -> bool:
     """Whether the axis-aligned box ``low``..``high`` (3,) overlaps ``bounds`` (2, 3)."""
     return bool((low <= bounds[1]).all() and (high >= bounds[0]).all())
+
+
 def link_segments(joints_deg, robot: Arm | None = None) -> np.ndarray:
     """(s, 2, 3) float: the arm's links as segments between consecutive joint origins and on to
     the flange (base frame, mm), those shorter than 1 mm left out."""
     points = arm_points(joints_deg, robot)
     segments = np.stack([points[:-1], points[1:]], axis=1)
     return segments[np.linalg.norm(segments[:, 1] - segments[:, 0], axis=1) >= 1.0]
+
+
 def part_pose(mesh) -> coal.Transform3s:
     """Where coal places the part's geometry (:func:`part_model`): a :class:`PosedMesh`'s
     pose, else the identity."""
@@ -120,6 +146,8 @@ def part_pose(mesh) -> coal.Transform3s:
         return coal.Transform3s(np.asarray(mesh.pose[:3, :3], float),
                                 np.asarray(mesh.pose[:3, 3], float))
     return _IDENTITY
+
+
 def part_bounds(mesh) -> np.ndarray:
     """(2, 3) float: the placed part's axis-aligned bounds (mm), read once per mesh object
     (trimesh hashes the vertices on every read of ``bounds``); a :class:`PosedMesh`'s, the
@@ -135,9 +163,13 @@ def part_bounds(mesh) -> np.ndarray:
             _BOUNDS[key] = np.array(mesh.bounds, float)
         weakref.finalize(mesh, _BOUNDS.pop, key, None)
     return _BOUNDS[key]
+
+
 _BOUNDS: dict = {}
 _REQUEST = coal.CollisionRequest()
 MARGIN_MM = 1.0  # slack of the bounding-sphere rejects before coal: they never decide a hit
+
+
 def _coal_meets(shape, rotation, translation, other, other_pose) -> bool:
     """Whether ``shape`` at (``rotation`` (3, 3), ``translation`` (3,)) mm meets ``other`` at
     ``other_pose`` (coal)."""
@@ -145,6 +177,8 @@ def _coal_meets(shape, rotation, translation, other, other_pose) -> bool:
     coal.collide(shape, coal.Transform3s(rotation, translation), other, other_pose, _REQUEST,
                  result)
     return result.isCollision()
+
+
 def _xy_distance(a, b) -> np.ndarray:
     """(...) float: the distance of the base axis from the segments ``a``-``b`` (..., 3) seen
     from above (mm)."""
@@ -152,6 +186,8 @@ def _xy_distance(a, b) -> np.ndarray:
     length2 = np.maximum((d * d).sum(-1), 1e-12)
     t = np.clip(-(a[..., :2] * d).sum(-1) / length2, 0.0, 1.0)
     return np.linalg.norm(a[..., :2] + t[..., None] * d, axis=-1)
+
+
 class _Scene:
     """What the configurations of one batch meet: the part's BVH and bounds, the pedestal
     (its column, pose, top and foot, mm) and the table top; the sizes of links and sensor."""
@@ -183,6 +219,8 @@ class _Scene:
         if self.bounds is None:
             return np.zeros(low.shape[:-1], bool)
         return (low <= self.bounds[1]).all(-1) & (high >= self.bounds[0]).all(-1)
+
+
 def _scene(settings: RobotSettings, mesh, table_z) -> _Scene:
     """The :class:`_Scene` of a cell, made once per settings, mesh object and table."""
     key = (settings, id(mesh), table_z)
@@ -193,7 +231,11 @@ def _scene(settings: RobotSettings, mesh, table_z) -> _Scene:
         if mesh is not None:
             weakref.finalize(mesh, _SCENES.pop, key, None)  # forgotten with the mesh
     return _SCENES[key]
+
+
 _SCENES: dict = {}
+
+
 def _link_checks(scene: _Scene, points):
     """The links' checks at each configuration, in the order of the description list: per
     link the table top, the pedestal, the part. Returns (sure (n, 3s) bool, maybe (n, 3s)
@@ -217,6 +259,8 @@ def _link_checks(scene: _Scene, points):
     what = [f"link {i + 1} and the {thing}" for i in range(s)
             for thing in ("table", "pedestal", "part")]
     return sure, maybe, what, segments
+
+
 def _sensor_checks(scene: _Scene, poses):
     """The sensor body's checks at each base-from-sensor pose ``poses`` (n, 4, 4) mm (the
     table top, the pedestal, the part, as :func:`sensor_collides`): (sure (n, 3) bool, maybe
@@ -234,15 +278,21 @@ def _sensor_checks(scene: _Scene, poses):
     zeros = np.zeros(n, bool)
     return (np.stack([table, zeros, zeros], 1), np.stack([zeros, column, part], 1),
             rotations, centres)
+
+
 def _held_poses(scene: _Scene, flanges) -> np.ndarray:
     """(n, 4, 4) float: the base-from-sensor poses (mm) that flange poses (n, 4, 4) m hold."""
     poses = flanges.copy()
     poses[:, :3, 3] *= 1000.0
     return poses @ scene.tool
+
+
 def _against(scene: _Scene, check: int):
     """What a check meets, as coal's (shape, pose): check 1 of a body the pedestal, 2 the
     part (0, the table top, needs no coal)."""
     return scene.column if check % 3 == 1 else (scene.part, scene.part_pose)
+
+
 def sensor_hits(poses, settings: RobotSettings, mesh=None,
                 table_z: float | None = None) -> np.ndarray:
     """(n,) bool: whether the sensor body at each base-from-sensor pose ``poses`` (n, 4, 4) mm
@@ -257,6 +307,8 @@ def sensor_hits(poses, settings: RobotSettings, mesh=None,
         hits[c] = any(_coal_meets(box, rotations[c], centres[c], *_against(scene, k))
                       for k in np.flatnonzero(maybe[c]))
     return hits
+
+
 def _batch_checks(joints_deg, settings: RobotSettings, mesh, table_z, sensor: bool):
     """The checks of :func:`collisions` for a batch of configurations (n, nq) deg, as far as
     the table top and the bounding boxes and spheres tell: (sure (n, m) bool, open (n, m)
@@ -289,6 +341,8 @@ def _batch_checks(joints_deg, settings: RobotSettings, mesh, table_z, sensor: bo
         return _coal_meets(shape, rotation, centre, *_against(scene, k))
 
     return sure, sure | maybe, what, hit
+
+
 def collisions(joints_deg, settings: RobotSettings, mesh=None, table_z: float | None = None,
                sensor: bool = True, order=None) -> tuple[int, str] | None:
     """The first configuration of ``joints_deg`` (n, nq) deg, taken in ``order`` (indices;
@@ -310,6 +364,8 @@ def collisions(joints_deg, settings: RobotSettings, mesh=None, table_z: float | 
             if hit(int(c), int(k)):
                 return int(c), what[k]
     return None
+
+
 def each_collision(joints_deg, settings: RobotSettings, mesh=None,
                    table_z: float | None = None, sensor: bool = False) -> list:
     """What each configuration of ``joints_deg`` (n, nq) deg hits first: a list of n, each
@@ -320,7 +376,11 @@ def each_collision(joints_deg, settings: RobotSettings, mesh=None,
     _, open_, what, hit = _batch_checks(joints_deg, settings, mesh, table_z, sensor)
     return [next((what[k] for k in np.flatnonzero(row) if hit(c, int(k))), None)
             for c, row in enumerate(open_)]  # a handful of configurations
+
+
 _IDENTITY = coal.Transform3s()
+
+
 def arm_collision(joints_deg, settings: RobotSettings, mesh=None,
                   table_z: float | None = None) -> str | None:
     """What the arm's links hit at ``joints_deg`` (nq,) deg: None, or "link i and the part"
@@ -331,6 +391,8 @@ def arm_collision(joints_deg, settings: RobotSettings, mesh=None,
     configuration of :func:`collisions`."""
     hit = collisions(np.asarray(joints_deg, float)[None], settings, mesh, table_z, sensor=False)
     return None if hit is None else hit[1]
+
+
 def _z_to(direction) -> np.ndarray:
     """(3, 3) float: a rotation taking +z to the unit ``direction`` (columns x, y, z)."""
     dx, dy, dz = (float(v) for v in direction)
@@ -340,6 +402,8 @@ def _z_to(direction) -> np.ndarray:
     x = (x[0] / norm, x[1] / norm, x[2] / norm)
     y = (dy * x[2] - dz * x[1], dz * x[0] - dx * x[2], dx * x[1] - dy * x[0])
     return np.array([[x[0], y[0], dx], [x[1], y[1], dy], [x[2], y[2], dz]])
+
+
 def arm_points(joints_deg, robot: Arm | None = None) -> np.ndarray:
     """(nq + 1, 3) float: the origins of the joint frames and of the flange at ``joints_deg``,
     in the base frame (mm), for drawing the arm as a chain of links (for the PUMA 560, joints

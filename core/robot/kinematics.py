@@ -24,6 +24,7 @@ def flange_pose(q, robot: Arm | None = None) -> np.ndarray:
 # overhead the robot's main cost; these kernels do the same algebra compiled
 # (core.runtime.compiled).
 
+
 @jit
 def _times(a, b, out):
     """``out`` (4, 4) = a @ b for rigid transforms (4, 4), written out (no BLAS call)."""
@@ -33,6 +34,8 @@ def _times(a, b, out):
         out[r, 3] += a[r, 3]
     out[3, :3] = 0.0
     out[3, 3] = 1.0
+
+
 @jit
 def _joint_frames(placements, axes, q, frames):
     """Fill ``frames`` (nq, 4, 4) with each joint's frame in the base frame at ``q`` (nq,)
@@ -51,6 +54,8 @@ def _joint_frames(placements, axes, q, frames):
             frames[0] = local
         else:
             _times(frames[i - 1], local, frames[i])
+
+
 @jit
 def _chain_points(placements, axes, tip, tip_joint, qs, points, flanges):
     """For each configuration of ``qs`` (n, nq) rad: the joint origins and the flange's
@@ -62,6 +67,8 @@ def _chain_points(placements, axes, tip, tip_joint, qs, points, flanges):
         _times(frames[tip_joint], tip, flanges[n])
         points[n, :-1] = frames[:, :3, 3]
         points[n, -1] = flanges[n, :3, 3]
+
+
 @jit
 def _log6(pose, out):
     """``out`` (6,): the twist (linear, angular) of ``pose`` (4, 4), as Pinocchio's log6
@@ -100,6 +107,8 @@ def _log6(pose, out):
     out[1] = alpha * py - 0.5 * (wz * px - wx * pz) + dot * wy
     out[2] = alpha * pz - 0.5 * (wx * py - wy * px) + dot * wz
     out[3], out[4], out[5] = wx, wy, wz
+
+
 @jit
 def _local_jacobian(frames, axes, flange, tip_joint, jac):
     """``jac`` (6, nq): the flange's Jacobian in its own frame (linear rows, then angular), as
@@ -115,6 +124,8 @@ def _local_jacobian(frames, axes, flange, tip_joint, jac):
         for r in range(3):  # in the flange's frame: its rotation's transpose
             jac[r, j] = flange[0, r] * vx + flange[1, r] * vy + flange[2, r] * vz
             jac[3 + r, j] = flange[0, r] * wx + flange[1, r] * wy + flange[2, r] * wz
+
+
 @jit
 def _damped_step(jac, error, step):
     """``step`` (nq,) = Jᵀ (J Jᵀ + 1e-8 I)⁻¹ e for ``jac`` (6, nq) and ``error`` (6,): the
@@ -143,6 +154,8 @@ def _damped_step(jac, error, step):
     for j in range(step.shape[0]):
         step[j] = jac[0, j] * x[0] + jac[1, j] * x[1] + jac[2, j] * x[2] + jac[3, j] * x[
             3] + jac[4, j] * x[4] + jac[5, j] * x[5]
+
+
 @jit
 def _dls(placements, axes, tip, tip_joint, goal, q, iterations, tolerance, abandon_after):
     """Damped least squares from ``q`` (nq,) rad towards the flange pose ``goal`` (4, 4) m:
@@ -171,6 +184,8 @@ def _dls(placements, axes, tip, tip_joint, goal, q, iterations, tolerance, aband
         _damped_step(jac, error, step)
         q += step
     return False, q
+
+
 @dataclasses.dataclass(frozen=True, eq=False)
 class Chain:
     """An arm as the compiled kinematics see it: revolute joints in series.
@@ -191,6 +206,8 @@ class Chain:
     axes: np.ndarray
     tip: np.ndarray
     tip_joint: int
+
+
 @functools.lru_cache(maxsize=8)
 def chain(robot: Arm) -> Chain | None:
     """The arm as a serial chain of revolute joints (:class:`Chain`), or None where its model
@@ -224,6 +241,8 @@ def chain(robot: Arm) -> Chain | None:
                 flanges[0] - data.oMf[robot.flange].homogeneous).max() > 1e-9:
             return None
     return out
+
+
 def _compiled_points(kin: Chain, qs) -> tuple[np.ndarray, np.ndarray]:
     """Joint origins and flange (n, nq + 1, 3) and the flange's pose (n, 4, 4), m, at ``qs``
     (n, nq) rad, by the compiled kernel."""
@@ -231,6 +250,8 @@ def _compiled_points(kin: Chain, qs) -> tuple[np.ndarray, np.ndarray]:
     points, flanges = np.empty((len(qs), qs.shape[1] + 1, 3)), np.empty((len(qs), 4, 4))
     _chain_points(kin.placements, kin.axes, kin.tip, kin.tip_joint, qs, points, flanges)
     return points, flanges
+
+
 def chain_points(qs, robot: Arm | None = None) -> tuple[np.ndarray, np.ndarray]:
     """(n, nq + 1, 3) float: the joint origins and the flange's at each configuration of
     ``qs`` (n, nq) rad, and (n, 4, 4) float the flange's pose; base frame, m."""
@@ -246,6 +267,8 @@ def chain_points(qs, robot: Arm | None = None) -> tuple[np.ndarray, np.ndarray]:
                       + [data.oMf[robot.flange].translation])
         flanges.append(data.oMf[robot.flange].homogeneous)
     return np.array(points).reshape(len(qs), -1, 3), np.array(flanges).reshape(-1, 4, 4)
+
+
 def _solve(robot: Arm, data, goal: pin.SE3, q, iterations: int, tolerance: float):
     """Damped least squares from ``q`` (the upstream example's scheme): q or None; compiled
     (:func:`_dls`) for a serial revolute chain, else Pinocchio's loop."""
@@ -267,6 +290,8 @@ def _solve(robot: Arm, data, goal: pin.SE3, q, iterations: int, tolerance: float
         step = jac.T @ np.linalg.solve(jac @ jac.T + 1e-8 * np.eye(6), error)
         q = pin.integrate(m, q, step)
     return None
+
+
 def inverse_kinematics(target, iterations: int = 300, tolerance: float = 1e-10,
                        robot: Arm | None = None, first=None):
     """Distinct joint solutions (rad) that put the flange at ``target`` (4, 4), metres:
@@ -292,9 +317,13 @@ def inverse_kinematics(target, iterations: int = 300, tolerance: float = 1e-10,
             if first is not None and first(q):
                 break
     return found
+
+
 # the eight branches of the closed form, in their fixed order: shoulder (θ1 = φ + asin, or
 # φ + π − asin), elbow (θ3 = −ψ ± acos), wrist (sin θ5 ≥ 0, or ≤ 0: the flip)
 _BRANCHES = np.array([[s, e, w] for s in (1.0, -1.0) for e in (1.0, -1.0) for w in (1.0, -1.0)])
+
+
 def puma560_ik(targets) -> tuple[np.ndarray, np.ndarray]:
     """Closed-form inverse kinematics of the PUMA 560 (standard DH of :data:`DH`, no
     pedestal; Paul & Zhang 1986, as in Corke's ``ikine560``): the eight configurations that

@@ -33,9 +33,13 @@ class Reach:
                 "reach_reason": self.reason, "roll_deg": self.roll_deg,
                 "limit_margin_deg": self.margin_deg, "other_solutions_deg": [
                     q for q in self.solutions_deg if q != self.joints_deg]}
+
+
 def unreachable(reason: str) -> Reach:
     return Reach(reachable=False, joints_deg=None, solutions_deg=[], roll_deg=0.0,
                  margin_deg=None, reason=reason)
+
+
 def _singular(robot: Arm, q, settings: RobotSettings) -> bool:
     """Whether ``q`` (rad) is within ``robot.wrist_singular_deg`` of a wrist singularity."""
     if robot.name == "puma560":
@@ -45,6 +49,8 @@ def _singular(robot: Arm, q, settings: RobotSettings) -> bool:
     jac[:3] /= robot.reach_m  # metres per radian at full stretch, like the angular rows
     return np.linalg.svd(jac, compute_uv=False)[-1] < math.sin(
         math.radians(settings.wrist_singular_deg))
+
+
 @dataclasses.dataclass(frozen=True)
 class _Verdict:
     """The IK solutions of one flange pose, judged for reach (:func:`_judged`).
@@ -73,6 +79,8 @@ class _Verdict:
     singular: bool
     blocked: str | None
     rescuable: bool
+
+
 def _judged(qs, robot: Arm, settings: RobotSettings, mesh, table_z, near=None) -> _Verdict:
     """IK solutions ``qs`` (c, nq) rad of one flange pose judged for reach, all at once: the
     whole-turn equivalents inside the limits (each joint the one nearest ``near`` (nq,) rad,
@@ -104,11 +112,15 @@ def _judged(qs, robot: Arm, settings: RobotSettings, mesh, table_z, near=None) -
     return _Verdict(held, within & ~singular & clear, (~has).sum(axis=0),
                     bool((within & singular).any()), blocked,
                     bool((arm_ok & ~within & ~singular & clear).any()))
+
+
 def _singular_many(robot: Arm, qs, settings: RobotSettings) -> np.ndarray:
     """(c,) bool: :func:`_singular` of each configuration of ``qs`` (c, nq) rad."""
     if robot.name == "puma560":
         return np.abs(np.degrees(qs[:, 4])) < settings.wrist_singular_deg
     return np.array([_singular(robot, q, settings) for q in qs], bool)  # a few solutions
+
+
 def _verdict(flange, robot: Arm, settings: RobotSettings, mesh, table_z, near=None,
              first: bool = True) -> _Verdict | None:
     """The IK solutions of the flange pose ``flange`` (4, 4) m judged (:func:`_judged`), or
@@ -140,6 +152,8 @@ def _verdict(flange, robot: Arm, settings: RobotSettings, mesh, table_z, near=No
                     any(v.singular for v in verdicts),
                     next((v.blocked for v in verdicts if v.blocked), None),
                     any(v.rescuable for v in verdicts))
+
+
 def _distinct(qs) -> np.ndarray:
     """(d, nq) float: the configurations of ``qs`` (c, nq) rad, a repeat (every joint within
     1e-9 rad of an earlier one's, modulo a turn: coincident branches) left out."""
@@ -147,6 +161,8 @@ def _distinct(qs) -> np.ndarray:
         return qs
     gap = np.abs(np.angle(np.exp(1j * (qs[:, None] - qs[None])))).max(axis=2)  # (c, c)
     return qs[~np.tril(gap < 1e-9, -1).any(axis=1)]
+
+
 def reach(viewpoint: Viewpoint, settings: RobotSettings | None = None, mesh=None,
           table_z: float | None = None, rolls: bool = True, near=None) -> Reach:
     """Inverse kinematics for a viewpoint (mm, base frame), joint limits respected, the arm
@@ -222,6 +238,8 @@ def reach(viewpoint: Viewpoint, settings: RobotSettings | None = None, mesh=None
                            "of 0)" if robot.name == "puma560" else
                            f"wrist singularity (within {settings.wrist_singular_deg:g}° of one)")
     return unreachable(f"joint limit of joint {int(np.argmax(violated)) + 1}")
+
+
 @functools.lru_cache(maxsize=16)
 def _tool_inverse(settings: RobotSettings, roll_is_last_joint: bool) -> tuple[np.ndarray, bool]:
     """Sensor-from-flange (4, 4) mm, read-only, and whether a roll about the view axis turns
@@ -234,6 +252,8 @@ def _tool_inverse(settings: RobotSettings, roll_is_last_joint: bool) -> tuple[np
     last_only = roll_is_last_joint and bool(np.abs(flange_from_sensor[:2, 3]).max() <= 1e-8) \
         and abs(flange_from_sensor[2, 2]) > 1 - 1e-9
     return inverse, last_only
+
+
 @functools.lru_cache(maxsize=16)
 def _roll_turns(step_deg: float, rolls: bool) -> tuple[tuple, tuple]:
     """The rolls :func:`reach` tries in turn (deg: 0, then ±step, ±2 step, … to ±180° with
@@ -247,6 +267,8 @@ def _roll_turns(step_deg: float, rolls: bool) -> tuple[tuple, tuple]:
         turn.flags.writeable = False
         turns.append(turn)
     return tuple(angles), tuple(turns)
+
+
 def _z_turns(angles_deg) -> np.ndarray:
     """(n, 4, 4) float: turns about z by ``angles_deg`` (n,), as rigid transforms."""
     a = np.radians(np.asarray(angles_deg, float))
@@ -255,6 +277,8 @@ def _z_turns(angles_deg) -> np.ndarray:
         np.cos(a), -np.sin(a), np.sin(a), np.cos(a))
     turns[:, 2, 2] = turns[:, 3, 3] = 1.0
     return turns
+
+
 def configurations(viewpoint: Viewpoint, settings: RobotSettings | None = None, mesh=None,
                    table_z: float | None = None, near=None) -> np.ndarray:
     """(c, nq) float: the configurations (deg) that hold the sensor at ``viewpoint`` as it is

@@ -32,6 +32,8 @@ def tour(joints_deg, cost=None) -> tuple[list[int], float]:
     while (change := _best_change(order, cost)) is not None:  # the best change, until none
         order = change
     return order, float(cost[order[:-1], order[1:]].sum()) if len(order) > 1 else 0.0
+
+
 def _best_change(order: list[int], cost: np.ndarray) -> list[int] | None:
     """The tour one 2-opt or or-opt change from ``order`` (its first stop kept first) that
     shortens it most, by the change's cost alone (``cost`` symmetric); None if none does."""
