@@ -195,8 +195,17 @@ def test_table1_carries_the_models_sigma_the_measured_spread_and_the_truth(runs)
         # a factor 2 of the RMS of their own σ (how close the two are is issue 16's budget)
         point_sigma = np.sqrt(np.mean(np.concatenate([s.sigma_mm for s in loop.scans]) ** 2))
         assert 0.5 * point_sigma < last.measured_sigma_mm < 2.0 * point_sigma, name
-        # the model's σ of the fused surface falls as scans are added; the spread does not
-        assert last.sigma_mm < first.sigma_mm, name
+        # the model's σ of the fused surface falls where scans are added, over what V0
+        # measured (the table's σ is over what is measured by then: views into the hard
+        # places it adds may raise it, as the step block's k = 1 does); the spread does not
+        v0 = evaluate(loop.surf, loop.measurable, loop.scans[:first.new_viewpoints],
+                      loop.ctx.device)
+        seen = v0.covered & loop.surf.expected
+        weight = loop.surf.weight[seen]
+        rms = [np.sqrt((weight * e.sigma_mm[seen] ** 2).sum() / weight.sum())
+               for e in (v0, loop.evaluation)]
+        assert rms[0] == pytest.approx(first.sigma_mm, rel=0.02), name  # as the table has it
+        assert rms[1] < rms[0], name
         assert abs(last.measured_sigma_mm - first.measured_sigma_mm) < 0.3 * point_sigma, name
         # the truth is known for the samples: the fused surface's error, finite and small
         assert 0 < last.truth_rms_mm < last.measured_sigma_mm, name

@@ -7,6 +7,7 @@ import pytest
 import trimesh
 
 from core import settings
+from core.feedback import loop as loop_module
 from core.feedback.loop import FeedbackLoop
 from core.feedback.records import REASONS, STATUSES, unmeasured_status
 from core.model.part import load_part
@@ -69,6 +70,21 @@ def test_on_table_is_the_area_of_the_faces_resting_on_it(step_block):
     resting = mesh.area_faces[resting_faces(mesh, loop.surf.fixture_z)].sum()
     assert resting > 0.2 * mesh.area  # the block's underside
     assert loop.unmeasured_areas_mm2()["on_table"] == pytest.approx(resting, rel=0.05)
+
+
+def test_out_of_reach_does_not_hinge_on_how_many_cones_a_round_aims(step_block, monkeypatch):
+    # every sample called out of reach has had a cone aimed near it: with 6 anchors a round
+    # instead of 120 the rounds go on until none is untried, and find what 120 find (in one
+    # round of 6 the step block's measurable share fell 0.0086: what no cone was aimed near
+    # counted as out of reach)
+    monkeypatch.setattr(loop_module, "ANCHORS", 6)
+    again = FeedbackLoop(*load_sample("step_block"), step_block.chosen, 1)  # its setup, kept
+    _, measurable = again._measurable()  # computed afresh, the kept setup left as it is
+    area = step_block.surf.weight[step_block.surf.expected].sum()
+    out = step_block.sensor_measurable & step_block.surf.expected
+    assert (out & ~step_block.measurable).sum() > 100  # the step block has an out of reach
+    lost = step_block.surf.weight[out & step_block.measurable & ~measurable].sum() / area
+    assert lost < 0.002 and len(again.witnesses) >= 4
 
 
 def test_loop_stopped_at_k_max_zero_is_the_hole_area_left(step_block):

@@ -38,7 +38,7 @@ from core.evaluation.uncertainty import pose_sigma_mm
 from core.feedback.records import IterationRecord, REASONS, status_areas_mm2, unmeasured_status
 from core.feedback.setup_cache import KeptScan, Setup, SETUPS, kept_scan
 
-ANCHORS = 120  # cones of candidate views the measurable surface is predicted from
+ANCHORS = 120  # cones of candidate views per round of the measurable surface's prediction
 REACH_TRIES = 12  # directions of each cone tried on the arm, best first
 TRIES_PER_SAMPLE = 3  # cones aimed near a sample, none held, before it is unreachable
 
@@ -315,8 +315,15 @@ class FeedbackLoop:
         held (:meth:`_witness`), from the standoff and, if none is, from the closer distance
         g_k's inaccuracy views take (D1 + ¼(S − D1), where a far reach may still be held):
         what it measures is reachable, and it is a witness g_k may use. Only the views that
-        see the anchor itself are judged on the rest. A sample that TRIES_PER_SAMPLE
-        cones aimed near it gave no held view for is unreachable.
+        see the anchor itself are judged on the rest. A cone that gives no held view counts
+        as tried for the samples near its anchor (within the anchors' spacing), and a sample
+        that TRIES_PER_SAMPLE cones gave none for is no longer judged.
+
+        The anchors come in rounds, each spread over the samples still open that no cone has
+        been tried near, until there are none: every sample called out of reach has had a
+        cone aimed near it (in one round 80 % of a housing's open area had not, and counted
+        as out of reach all the same). Each anchor is tried near or measured, so the rounds
+        end (two to four on the real CAD of ``benchmarks/``).
         """
         surf, tc = self.surf, self.tc
         reach_seen = measured_by_any(surf, self.viewpoints, self.ctx)
@@ -326,28 +333,30 @@ class FeedbackLoop:
         self.witnesses = []  # views (held by the arm) that first made samples measurable
         if not self.require_reach:
             return sensor_seen, sensor_seen
-        open_ = np.flatnonzero(sensor_seen & ~reach_seen)
-        anchors = open_[farthest_points(surf.points[open_], ANCHORS)] if len(open_) else []
-        aimed = max(2 * self.surf.spacing_mm,
-                    math.sqrt(surf.weight[open_].sum() / max(len(anchors), 1)))
         tries = np.zeros(len(surf.points), int)  # cones aimed near a sample, none held
         near = tc.focus_limits_mm[0]
         distances = (tc.standoff_mm, near + 0.25 * (tc.standoff_mm - near))
-        for a in anchors:  # one cone of candidates per anchor, a batch of ray tests each
-            undecided = sensor_seen & ~reach_seen & (tries < TRIES_PER_SAMPLE)
-            distance = np.linalg.norm(surf.points - surf.points[a], axis=1)
-            region = np.flatnonzero(undecided & (distance < 0.5 * min(tc.fov_mm)))
-            if not undecided[a]:
-                continue
-            held = None
-            for standoff in distances:  # the standoff first, then g_k's closer views
-                held, seen_held = self._witness(a, region, standoff)
-                if held is not None:
-                    reach_seen[region] |= seen_held
-                    self.witnesses.append(held)
-                    break
-            if held is None:
-                tries[region[distance[region] < aimed]] += 1
+        while len(open_ := np.flatnonzero(sensor_seen & ~reach_seen & (tries == 0))):
+            anchors = open_[farthest_points(surf.points[open_], ANCHORS)]
+            aimed = max(2 * self.surf.spacing_mm,
+                        math.sqrt(surf.weight[open_].sum() / len(anchors)))
+            for a in anchors:  # one cone of candidates per anchor, a batch of ray tests each
+                undecided = sensor_seen & ~reach_seen & (tries < TRIES_PER_SAMPLE)
+                if not undecided[a]:
+                    continue
+                distance = np.linalg.norm(surf.points - surf.points[a], axis=1)
+                region = np.flatnonzero(undecided & (distance < 0.5 * min(tc.fov_mm)))
+                held = None
+                for standoff in distances:  # the standoff first, then g_k's closer views
+                    held, seen_held = self._witness(a, region, standoff)
+                    if held is not None:
+                        reach_seen[region] |= seen_held
+                        self.witnesses.append(held)
+                        break
+                if held is None:
+                    tries[region[distance[region] < aimed]] += 1
+                elif not reach_seen[a]:  # held rolled, the view misses its anchor
+                    tries[a] += 1
         return sensor_seen, reach_seen
 
     def _witness(self, anchor: int, region: np.ndarray, standoff_mm: float):
