@@ -22,7 +22,7 @@ import trimesh
 from scipy.spatial.transform import Rotation
 
 from core.errors import InputError
-from core.evaluation.voxels import packed_rows
+from core.evaluation.voxels import grid_cells
 
 
 @dataclasses.dataclass(frozen=True)
@@ -567,7 +567,7 @@ def register_setup(points: np.ndarray, mesh: trimesh.Trimesh, tolerance_mm: floa
                          "stands; check the second setup's views (cell.setups)")
     transform = np.eye(4)
     target = _target(mesh, reference)
-    seen = _thinned(points, voxel_mm)
+    seen = points[grid_cells(points, voxel_mm)[1]]
     _, gap, face = _closest(mesh, seen)
     near = gap < tolerance_mm
     centre, length = seen[near].mean(axis=0), _radius(seen[near])
@@ -582,7 +582,7 @@ def register_setup(points: np.ndarray, mesh: trimesh.Trimesh, tolerance_mm: floa
         transform = fit.transform if not weak.shape[1] else _without(fit.transform, weak,
                                                                      centre, length)
     # the fit's correspondences, to say how well they fix the six degrees of freedom
-    thinned = trimesh.transform_points(_thinned(points, voxel_mm), transform)
+    thinned = trimesh.transform_points(points[grid_cells(points, voxel_mm)[1]], transform)
     closest, _, face = _closest(mesh, thinned)
     normals = mesh.face_normals[face]
     residual = np.einsum("ij,ij->i", thinned - closest, normals)
@@ -640,7 +640,8 @@ def _target(mesh: trimesh.Trimesh, reference):
     cad = cad_cloud(mesh, TARGET_MM)
     if reference is None or len(reference) == 0:
         return cad
-    measured = _thinned(np.asarray(reference, float), TARGET_MM)
+    reference = np.asarray(reference, float)
+    measured = reference[grid_cells(reference, TARGET_MM)[1]]
     _, distance, face = _closest(mesh, measured)
     measured, face = measured[distance < 3.0], face[distance < 3.0]  # the part, not strays
     points = np.asarray(cad.points)
@@ -677,13 +678,6 @@ def _patch_bootstrap(jac: np.ndarray, residual: np.ndarray, points: np.ndarray,
                                 + 1e-9 * np.eye(6),
                                 np.einsum("dp,pi->di", weights, moment)[:, :, None])[:, :, 0]
     return np.cov(solutions, rowvar=False)
-
-
-def _thinned(points: np.ndarray, voxel_mm: float) -> np.ndarray:
-    """(m, 3) float: one point per ``voxel_mm`` cell (the first of each)."""
-    _, first = np.unique(packed_rows(np.floor(points / voxel_mm).astype(np.int64)),
-                         return_index=True)
-    return points[np.sort(first)]
 
 
 def _closest(mesh: trimesh.Trimesh, points: np.ndarray):

@@ -1,4 +1,5 @@
-"""Rows of integer keys (voxel indices, a face group beside them) grouped as one number each.
+"""Rows of integer keys (voxel indices, a face group beside them) grouped as one number each,
+and points thinned to one per cell of a grid (:func:`grid_cells`).
 
 ``np.unique(keys, axis=0)`` sorts the rows as structured records, field by field. Packed
 into one int64 each, in the same order, the rows sort as plain integers, over ten times
@@ -65,3 +66,30 @@ def grouped(keys) -> np.ndarray:
     inverse = np.empty(len(flat), np.int64)
     inverse[order] = np.cumsum(starts) - 1
     return inverse
+
+
+def grid_cells(points, cell_mm: float) -> tuple[np.ndarray, np.ndarray]:
+    """The cells of side ``cell_mm`` of ``points`` (m, 3) mm, numbered from 0 in the order of
+    their first point: one point per cell (``points[first]``, in the points' order) stands
+    for its cell.
+
+    Returns
+    -------
+    cell : (m,) int
+        The cell of each point.
+    first : (c,) int
+        Each cell's first point (its index in ``points``), in cell order: ascending.
+
+    Examples
+    --------
+    >>> cell, first = grid_cells(np.array([[0.5, 0, 0], [3.0, 0, 0], [0.9, 0.2, 0]]), 2.0)
+    >>> cell.tolist(), first.tolist()
+    ([0, 1, 0], [0, 1])
+    """
+    key = packed_rows(np.floor(np.asarray(points, float).reshape(-1, 3) / cell_mm)
+                      .astype(np.int64))
+    _, first, cell = np.unique(key, return_index=True, return_inverse=True)
+    order = np.argsort(first, kind="stable")
+    rank = np.empty(len(first), int)
+    rank[order] = np.arange(len(first))
+    return rank[cell.ravel()], first[order]

@@ -30,11 +30,12 @@ from core.planning.initial import initial_viewpoints
 from core.planning.placement import arms_that_reach
 from core.planning.setcover import farthest_points
 from core.planning.reachable import ReachTest
-from core.planning.residual import THIN, thinned
+from core.planning.residual import THIN
 from core.robot import ARM_TITLES, Reach
 from core.scanner import build_world_scene, measure
 from core.model.turntable import Turntable
 from core.evaluation.uncertainty import pose_sigma_mm
+from core.evaluation.voxels import grid_cells
 from core.feedback.records import IterationRecord, REASONS, status_areas_mm2, unmeasured_status
 from core.feedback.setup_cache import KeptScan, Setup, SETUPS, kept_scan
 
@@ -373,7 +374,7 @@ class FeedbackLoop:
         views = cone_views(surf.points[anchor], surf.normals[anchor], tc, standoff_mm,
                            fixture_z=surf.fixture_z, cause="uncovered")
         sees_anchor = measurable_many(surf, views, self.ctx, [anchor])[:, 0]
-        cell, first = thinned(surf.points[region], THIN * surf.spacing_mm)
+        cell, first = grid_cells(surf.points[region], THIN * surf.spacing_mm)
         seen = np.zeros((len(views), len(first)), bool)  # judged for those that see it
         seen[sees_anchor] = measurable_many(surf, [v for v, s in zip(views, sees_anchor) if s],
                                             self.ctx, region[first])

@@ -38,7 +38,7 @@ from core.planning.context import PlanContext
 from core.planning.coverage import Surface, measurable, measurable_many
 from core.planning.patches import _fibonacci
 from core.model.viewpoint import Viewpoint
-from core.evaluation.voxels import grouped
+from core.evaluation.voxels import grid_cells, grouped
 
 SPHERE_STEP_DEG = 15.0  # spacing of the candidate directions
 GROUP_STEP_DEG = 30.0  # spacing of the normal bins that anchors are grouped by
@@ -111,31 +111,6 @@ def aimed_views(target, normal, tc: TaskConstraints, fixture_z: float | None = N
     return out
 
 
-def thinned(points, cell_mm: float) -> tuple[np.ndarray, np.ndarray]:
-    """The cells of side ``cell_mm`` of ``points`` (m, 3) mm, numbered from 0 in the order of
-    their first sample: the samples candidates are scored on stand for their cells.
-
-    Returns
-    -------
-    cell : (m,) int
-        The cell of each point.
-    first : (c,) int
-        Each cell's first point (its index in ``points``), in cell order.
-
-    >>> cell, first = thinned(np.array([[0.5, 0, 0], [3.0, 0, 0], [0.9, 0.2, 0]]), 2.0)
-    >>> cell.tolist(), first.tolist()
-    ([0, 1, 0], [0, 1])
-    """
-    grid = np.floor(np.asarray(points, float) / cell_mm).astype(np.int64)
-    grid -= grid.min(axis=0, initial=0)
-    key = np.ravel_multi_index(grid.T, grid.max(axis=0, initial=0) + 1)  # a cube's one number
-    _, first, cell = np.unique(key, return_index=True, return_inverse=True)
-    order = np.argsort(first, kind="stable")
-    rank = np.empty(len(first), int)
-    rank[order] = np.arange(len(first))
-    return rank[cell.ravel()], first[order]
-
-
 def candidate_matrix(surf: Surface, index, ctx: PlanContext, min_area_mm2: float = 0.0):
     """The candidates aimed at the anchors of samples ``index`` (m,) int and what each is
     predicted to measure of them, judged on one sample per cell of THIN x the samples'
@@ -158,7 +133,7 @@ def candidate_matrix(surf: Surface, index, ctx: PlanContext, min_area_mm2: float
                                     CUBE_SHARE * min(tc.fov_mm))
     big = area >= min_area_mm2
     chosen, normals = chosen[big], normals[big]
-    cell, first = thinned(points, THIN * surf.spacing_mm)
+    cell, first = grid_cells(points, THIN * surf.spacing_mm)
     tree = scipy.spatial.cKDTree(points[first])
     reach = 0.5 * math.hypot(*tc.fov_mm)
     views, rows, columns = [], [], []
