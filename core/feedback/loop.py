@@ -40,6 +40,7 @@ from core.feedback.records import IterationRecord, REASONS, status_areas_mm2, un
 from core.feedback.setup_cache import KeptScan, Setup, SETUPS, kept_scan
 
 ANCHORS = 120  # cones of candidate views per round of the measurable surface's prediction
+ROUNDS = 10  # rounds of anchors at most (two or three on every part tried)
 REACH_TRIES = 12  # directions of each cone tried on the arm, best first
 TRIES_PER_SAMPLE = 3  # cones aimed near a sample, none held, before it is unreachable
 
@@ -323,8 +324,9 @@ class FeedbackLoop:
         The anchors come in rounds, each spread over the samples still open that no cone has
         been tried near, until there are none: every sample called out of reach has had a
         cone aimed near it (in one round 80 % of a housing's open area had not, and counted
-        as out of reach all the same). Each anchor is tried near or measured, so the rounds
-        end (two to four on the real CAD of ``benchmarks/``).
+        as out of reach all the same). Each anchor is tried near or measured, and a round's
+        anchors spread over what is open, so the rounds end soon: two or three on the real
+        CAD of ``benchmarks/`` and the awkward parts tried (ROUNDS at most).
         """
         surf, tc = self.surf, self.tc
         reach_seen = measured_by_any(surf, self.viewpoints, self.ctx)
@@ -337,7 +339,10 @@ class FeedbackLoop:
         tries = np.zeros(len(surf.points), int)  # cones aimed near a sample, none held
         near = tc.focus_limits_mm[0]
         distances = (tc.standoff_mm, near + 0.25 * (tc.standoff_mm - near))
-        while len(open_ := np.flatnonzero(sensor_seen & ~reach_seen & (tries == 0))):
+        for _ in range(ROUNDS):
+            open_ = np.flatnonzero(sensor_seen & ~reach_seen & (tries == 0))
+            if not len(open_):
+                break
             anchors = open_[farthest_points(surf.points[open_], ANCHORS)]
             aimed = max(2 * self.surf.spacing_mm,
                         math.sqrt(surf.weight[open_].sum() / len(anchors)))
