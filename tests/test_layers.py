@@ -205,19 +205,19 @@ def test_below_the_command_line_settings_travel_as_records_not_dicts():
 
 def test_top_level_definitions_stand_two_blank_lines_apart():
     # PEP 8's two blank lines around a module's functions and classes (a split once lost them)
+    folders = ("core", "viz", "pages", "tests", "benchmarks", "sample_parts")
     crowded = []
-    for folder in ("core", "viz", "pages", "tests", "benchmarks", "sample_parts"):
-        for path in modules(folder):
-            lines = path.read_text().splitlines()
-            body = ast.parse("\n".join(lines), str(path)).body
-            for before, node in zip(body, body[1:]):
-                if not any(isinstance(n, (ast.FunctionDef, ast.AsyncFunctionDef, ast.ClassDef))
-                           for n in (before, node)):
-                    continue
-                line = min([node.lineno] + [d.lineno for d in
-                                            getattr(node, "decorator_list", [])]) - 2
-                while line >= 0 and lines[line].lstrip().startswith("#"):
-                    line -= 1  # a comment above a definition belongs to it
-                if lines[line].strip() or lines[line - 1].strip():
-                    crowded.append(f"{path.relative_to(ROOT)}:{line + 2}")
+    for path in [ROOT / "app.py"] + [p for folder in folders for p in modules(folder)]:
+        lines = path.read_text().splitlines()
+        body = ast.parse("\n".join(lines), str(path)).body
+        for before, node in zip(body, body[1:]):
+            if not any(isinstance(n, (ast.FunctionDef, ast.AsyncFunctionDef, ast.ClassDef))
+                       for n in (before, node)):
+                continue
+            line = min([node.lineno] + [d.lineno for d in
+                                        getattr(node, "decorator_list", [])]) - 2
+            while line >= 0 and lines[line].lstrip().startswith("#"):
+                line -= 1  # a comment above a definition belongs to it
+            if lines[line].strip() or lines[line - 1].strip():
+                crowded.append(f"{path.relative_to(ROOT)}:{line + 2}")
     assert crowded == [], crowded
