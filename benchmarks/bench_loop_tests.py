@@ -20,7 +20,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 from core import settings  # noqa: E402
 from core.cli.report import measured_map  # noqa: E402
 from core.evaluation import uncertainty  # noqa: E402
-from core.evaluation.evaluator import evaluate  # noqa: E402
+from core.evaluation.evaluator import evaluate, fused_sigma  # noqa: E402
 from core.feedback.loop import FeedbackLoop  # noqa: E402
 from core.model.samples import load_sample  # noqa: E402
 from core.settings import Settings  # noqa: E402
@@ -41,10 +41,8 @@ def v0_sigma_ratio(loop) -> float:
     v0 = evaluate(loop.surf, loop.measurable, loop.scans[:first.new_viewpoints],
                   loop.ctx.device)
     seen = v0.covered & loop.surf.expected
-    weight = loop.surf.weight[seen]
-    rms = [np.sqrt((weight * e.sigma_mm[seen] ** 2).sum() / weight.sum())
-           for e in (v0, loop.evaluation)]
-    return rms[1] / rms[0]
+    return fused_sigma(loop.surf, loop.evaluation.sigma_mm, seen) / fused_sigma(
+        loop.surf, v0.sigma_mm, seen)
 
 
 def figures(resolution: str) -> dict:

@@ -11,7 +11,7 @@ import trimesh
 from core import settings
 from core.model.constraints import TaskConstraints
 from core.errors import InputError
-from core.evaluation.evaluator import evaluate
+from core.evaluation.evaluator import evaluate, fused_sigma
 from core.feedback.loop import FeedbackLoop
 from core.feedback.setup_cache import forget_setups, keep_setups_in
 from core.feedback.records import LoopSettings
@@ -201,9 +201,7 @@ def test_table1_carries_the_models_sigma_the_measured_spread_and_the_truth(runs)
         v0 = evaluate(loop.surf, loop.measurable, loop.scans[:first.new_viewpoints],
                       loop.ctx.device)
         seen = v0.covered & loop.surf.expected
-        weight = loop.surf.weight[seen]
-        rms = [np.sqrt((weight * e.sigma_mm[seen] ** 2).sum() / weight.sum())
-               for e in (v0, loop.evaluation)]
+        rms = [fused_sigma(loop.surf, e.sigma_mm, seen) for e in (v0, loop.evaluation)]
         assert rms[0] == pytest.approx(first.sigma_mm, rel=0.02), name  # as the table has it
         assert rms[1] < rms[0], name
         assert abs(last.measured_sigma_mm - first.measured_sigma_mm) < 0.3 * point_sigma, name

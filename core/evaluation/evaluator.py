@@ -407,6 +407,21 @@ def align(surf: Surface, scan: Scan, scans: list[Scan], radius_mm: float,
                                normals=normals), fit
 
 
+def fused_sigma(surf: Surface, sigma_mm: np.ndarray, samples: np.ndarray) -> float:
+    """Table 1's σ (mm): the area-weighted RMS of the fused σ ``sigma_mm`` (n,) over
+    ``samples`` (n,) bool (:func:`evaluate`: the covered expected ones); inf over none.
+
+    >>> from types import SimpleNamespace
+    >>> surf = SimpleNamespace(weight=np.array([1.0, 3.0, 5.0]))
+    >>> round(fused_sigma(surf, np.array([0.2, 0.1, np.inf]), np.array([True, True, False])), 4)
+    0.1323
+    """
+    area = surf.weight[samples]
+    if area.sum() <= 0:
+        return float("inf")
+    return float(np.sqrt((area * sigma_mm[samples] ** 2).sum() / area.sum()))
+
+
 def sigma_along_m(surf: Surface, points: np.ndarray, camera: np.ndarray,
                   sigma_mm: np.ndarray, faces: np.ndarray | None = None) -> np.ndarray:
     """(n,) float: σ along the camera rays ``sigma_mm`` (n,) of ``points`` (n, 3) seen off
@@ -643,9 +658,7 @@ def evaluate(surf: Surface, measurable: np.ndarray, scans: list[Scan], device: S
     measurable_area = float(surf.weight[wanted].sum())
     hole_area = float(surf.weight[missing].sum())
     covered_area = surf.weight[covered & surf.expected]
-    sig = sigma[covered & surf.expected]
-    table_sigma = float(np.sqrt((covered_area * sig ** 2).sum() / covered_area.sum())) \
-        if covered_area.sum() > 0 else float("inf")
+    table_sigma = fused_sigma(surf, sigma, covered & surf.expected)
     u = hole_area / measurable_area if measurable_area > 0 else 0.0
     again = np.isfinite(change) & surf.expected
     raw = v = 0.0
