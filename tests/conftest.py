@@ -3,7 +3,7 @@
 `make test` runs ``pytest -n 2 --dist loadfile --no-loadscope-reorder``: each worker takes
 the next whole file when it is almost done with its last, in collection order. Without the
 order below, pytest-xdist hands out the files with the most tests first; the class test
-(three tests, 80-100 s) then came last and one core sat idle for a minute at the end. The
+(three tests, about 70 s) then came last and one core sat idle for a minute at the end. The
 seconds are each file's share of a run with its plans recomputed on the 2-core machine
 (benchmarks/RESULTS.md, "The test suite"); a file not named here counts as a second a
 test. They set the order only: a stale figure costs balance, never a result.

@@ -12,6 +12,7 @@ import contextlib
 import functools
 import importlib
 import inspect
+import os
 import re
 import shutil
 import signal
@@ -207,8 +208,6 @@ def test_a_plan_stopped_or_killed_midway_leaves_no_output_that_looks_finished(tm
 def test_a_stop_the_moment_the_staging_folder_is_made_finds_it_named(tmp_path, monkeypatch):
     # the SIGTERM handler removes the folders STAGING names: one made before it was named
     # was left behind by a stop in between (the suite caught it once)
-    import os
-
     from core.cli import export
 
     named_when_stopped = []

@@ -567,7 +567,7 @@ def register_setup(points: np.ndarray, mesh: trimesh.Trimesh, tolerance_mm: floa
                          "stands; check the second setup's views (cell.setups)")
     transform = np.eye(4)
     target = _target(mesh, reference)
-    seen = points[grid_cells(points, voxel_mm)[1]]
+    seen = points[grid_cells(points, voxel_mm)[1]]  # one point per voxel, as measured
     _, gap, face = _closest(mesh, seen)
     near = gap < tolerance_mm
     centre, length = seen[near].mean(axis=0), _radius(seen[near])
@@ -582,7 +582,7 @@ def register_setup(points: np.ndarray, mesh: trimesh.Trimesh, tolerance_mm: floa
         transform = fit.transform if not weak.shape[1] else _without(fit.transform, weak,
                                                                      centre, length)
     # the fit's correspondences, to say how well they fix the six degrees of freedom
-    thinned = trimesh.transform_points(points[grid_cells(points, voxel_mm)[1]], transform)
+    thinned = trimesh.transform_points(seen, transform)
     closest, _, face = _closest(mesh, thinned)
     normals = mesh.face_normals[face]
     residual = np.einsum("ij,ij->i", thinned - closest, normals)
